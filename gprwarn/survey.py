@@ -1,0 +1,505 @@
+"""Survey files: the one netCDF format that ``synth`` writes and ``gprwarn`` reads.
+
+The contract is ``docs/SURVEY_FORMAT.md``. A file holds one or more epochs of
+one site; each epoch is the measured centroid of every tracked rock block.
+
+One reader (:func:`read_survey`), one writer (:func:`write_survey`), one
+validator (:func:`validate_survey`) that collects *every* breach of the
+contract, each naming the file, the variable and the rule. The reader loads
+eagerly and closes the file before returning, so a cron run never leaves an
+HDF5 handle (and its lock) behind.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+FORMAT_VERSION = 1
+
+#: Global attributes giving the opening's geometry, in metres.
+OPENING_ATTRS = ("tunnel_center_x", "tunnel_center_y", "tunnel_width", "tunnel_height")
+
+_TIME_UNITS = (
+    ("seconds", 1_000_000_000),
+    ("milliseconds", 1_000_000),
+    ("microseconds", 1_000),
+    ("nanoseconds", 1),
+)
+_UNIX_EPOCH = "1970-01-01T00:00:00Z"
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One breach of the survey contract."""
+
+    file: str
+    variable: str
+    rule: str
+
+    def __str__(self) -> str:
+        return f"{self.file}: {self.variable}: {self.rule}"
+
+
+class SurveyError(ValueError):
+    """A survey file breaks the contract; ``violations`` lists every breach."""
+
+    def __init__(self, violations: list[Violation]):
+        self.violations = list(violations)
+        super().__init__("; ".join(str(v) for v in self.violations))
+
+
+@dataclass(frozen=True)
+class Opening:
+    """The tunnel opening: centre and size, in metres."""
+
+    center_x: float
+    center_y: float
+    width: float
+    height: float
+
+    @property
+    def center(self) -> npt.NDArray[np.float64]:
+        return np.array([self.center_x, self.center_y])
+
+
+@dataclass(frozen=True, eq=False)
+class Survey:
+    """The epochs of one site, as read from (or to be written to) a survey file.
+
+    Attributes
+    ----------
+    site_id
+        The monitored site (tunnel section).
+    times
+        Epoch instants, ``datetime64[ns]`` (UTC), shape ``(epochs,)``.
+    block_ids
+        Stable integer identity of each block, shape ``(blocks,)``, unique.
+    positions
+        Measured centroids, shape ``(epochs, blocks, dims)`` with dims 2 or 3,
+        float64, NaN where a block was not detected in that epoch.
+    sigma
+        Per-position standard uncertainty ``(epochs, blocks)`` in metres, or None.
+    position_sigma
+        File-wide standard uncertainty in metres, or None.
+    events
+        Blast/event index preceding each epoch (0 = reference state), or None.
+    opening
+        The opening's geometry, or None when the file does not give it.
+    truth
+        Ground-truth variables (``truth_*``) that only synthetic files carry,
+        name -> array whose first axis is time.
+    attrs
+        Any other global attributes, passed through.
+    """
+
+    site_id: str
+    times: npt.NDArray[np.datetime64]
+    block_ids: npt.NDArray[np.int64]
+    positions: npt.NDArray[np.float64]
+    sigma: npt.NDArray[np.float64] | None = None
+    position_sigma: float | None = None
+    events: npt.NDArray[np.int64] | None = None
+    opening: Opening | None = None
+    truth: dict[str, npt.NDArray[Any]] = field(default_factory=dict)
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n_epochs, n_blocks = len(self.times), len(self.block_ids)
+        if self.positions.ndim != 3 or self.positions.shape[:2] != (n_epochs, n_blocks):
+            raise ValueError(
+                f"positions must have shape (epochs={n_epochs}, blocks={n_blocks}, dims), "
+                f"got {self.positions.shape}"
+            )
+        if self.positions.shape[2] not in (2, 3):
+            raise ValueError(f"positions must have 2 or 3 dims, got {self.positions.shape[2]}")
+
+    @property
+    def n_epochs(self) -> int:
+        return len(self.times)
+
+    @property
+    def n_blocks(self) -> int:
+        return len(self.block_ids)
+
+    @property
+    def dims(self) -> int:
+        return int(self.positions.shape[2])
+
+    def uncertainty(self, epoch: int) -> float | None:
+        """The typical position uncertainty of an epoch in metres, or None if unknown."""
+        if self.sigma is not None:
+            values = self.sigma[epoch][np.isfinite(self.sigma[epoch])]
+            if values.size:
+                return float(np.median(values))
+        return self.position_sigma
+
+    def epoch_digest(self, epoch: int) -> str:
+        """A content hash of one epoch: equal exactly when the measured epoch is equal.
+
+        Covers the site, the instant, the block ids and positions (NaN
+        patterns included) and the uncertainties, not the file it came from.
+        """
+        h = hashlib.sha256()
+        h.update(self.site_id.encode())
+        h.update(np.int64(self.times[epoch].astype("datetime64[ns]").astype(np.int64)).tobytes())
+        h.update(np.ascontiguousarray(self.block_ids, dtype="<i8").tobytes())
+        h.update(_canonical(self.positions[epoch]))
+        if self.sigma is not None:
+            h.update(_canonical(self.sigma[epoch]))
+        if self.position_sigma is not None:
+            h.update(np.float64(self.position_sigma).tobytes())
+        if self.events is not None:
+            h.update(np.int64(self.events[epoch]).tobytes())
+        return h.hexdigest()
+
+
+def _canonical(values: npt.NDArray[np.float64]) -> bytes:
+    """Little-endian float64 bytes with one NaN bit pattern, so equal data hash equal."""
+    out = np.ascontiguousarray(values, dtype="<f8").copy()
+    out[np.isnan(out)] = np.nan
+    return out.tobytes()
+
+
+# ---------------------------------------------------------------- reading
+
+
+def validate_survey(path: str | os.PathLike[str]) -> list[Violation]:
+    """Every breach of the survey contract in a file; an empty list when it is valid."""
+    try:
+        read_survey(path)
+    except SurveyError as exc:
+        return exc.violations
+    return []
+
+
+def read_survey(path: str | os.PathLike[str]) -> Survey:
+    """Read and validate a survey file.
+
+    Raises
+    ------
+    SurveyError
+        Listing every breach of the contract; nothing is returned from a file
+        that breaks it.
+    """
+    import xarray as xr  # heavy; only commands that read surveys pay for it
+
+    name = str(path)
+    try:
+        # decode_times=False: time is decoded below, where a bad unit can be named.
+        with xr.open_dataset(path, engine="netcdf4", decode_times=False) as opened:
+            ds = opened.load()
+    except FileNotFoundError:
+        raise SurveyError([Violation(name, "(file)", "file does not exist")]) from None
+    except Exception as exc:  # netCDF4/HDF5 raise OSError, ValueError, RuntimeError...
+        rule = f"not a readable netCDF file (truncated or corrupt?): {exc}"
+        raise SurveyError([Violation(name, "(file)", rule)]) from None
+    return _survey_from_dataset(ds, name)
+
+
+def _survey_from_dataset(ds: Any, name: str) -> Survey:
+    problems: list[Violation] = []
+
+    def breach(variable: str, rule: str) -> None:
+        problems.append(Violation(name, variable, rule))
+
+    site_id = ds.attrs.get("site_id")
+    if site_id is None:
+        breach("site_id", "global attribute is required")
+    elif not isinstance(site_id, str) or not site_id.strip():
+        breach("site_id", "global attribute must be a non-empty string")
+
+    for dim in ("time", "block"):
+        if dim not in ds.dims:
+            breach(dim, "dimension is required")
+
+    times = _read_times(ds, breach)
+    block_ids = _read_block_ids(ds, breach)
+    coords = [_read_coordinate(ds, axis, breach, required=axis != "z") for axis in "xyz"]
+
+    if problems:
+        raise SurveyError(problems)
+
+    present = [c for c in coords if c is not None]
+    positions = np.stack(present, axis=-1)
+    missing = np.isnan(positions)
+    if np.any(missing.any(axis=-1) != missing.all(axis=-1)):
+        epoch = int(np.nonzero((missing.any(axis=-1) != missing.all(axis=-1)).any(axis=1))[0][0])
+        breach("x/y", f"a block must be NaN in every coordinate or none (epoch index {epoch})")
+    empty = missing.all(axis=(1, 2))
+    for epoch in np.nonzero(empty)[0]:
+        breach("x", f"epoch index {epoch} ({times[epoch]}) has no detected block (all NaN)")
+    if np.isinf(positions).any():
+        breach("x/y", "positions must be finite or NaN, not infinite")
+
+    sigma = _read_sigma(ds, breach)
+    position_sigma = _read_scalar_attr(ds, "position_sigma", breach, positive=False)
+    events = _read_events(ds, breach)
+    opening_values = [
+        _read_scalar_attr(ds, a, breach, positive=a in OPENING_ATTRS[2:]) for a in OPENING_ATTRS
+    ]
+    if any(v is not None for v in opening_values) and any(v is None for v in opening_values):
+        breach("tunnel_*", f"give all of {', '.join(OPENING_ATTRS)} or none")
+
+    if problems:
+        raise SurveyError(problems)
+
+    opening = Opening(*opening_values) if opening_values[0] is not None else None  # type: ignore[arg-type]
+    truth = {v: np.asarray(ds[v].values) for v in ds.data_vars if str(v).startswith("truth_")}
+    known = {
+        "site_id",
+        "position_sigma",
+        "Conventions",
+        "featureType",
+        "gprwarn_format_version",
+        *OPENING_ATTRS,
+    }
+    attrs = {k: v for k, v in ds.attrs.items() if k not in known}
+    return Survey(
+        site_id=str(site_id).strip(),
+        times=times,
+        block_ids=block_ids,
+        positions=positions,
+        sigma=sigma,
+        position_sigma=position_sigma,
+        events=events,
+        opening=opening,
+        truth=truth,
+        attrs=attrs,
+    )
+
+
+def _read_times(ds: Any, breach: Any) -> npt.NDArray[np.datetime64]:
+    import xarray as xr
+
+    if "time" not in ds.variables:
+        breach("time", "coordinate variable is required")
+        return np.array([], dtype="datetime64[ns]")
+    var = ds["time"]
+    if var.dims != ("time",):
+        breach("time", f"must have dims ('time',), has {var.dims}")
+        return np.array([], dtype="datetime64[ns]")
+    if var.size < 1:
+        breach("time", "needs at least one epoch")
+        return np.array([], dtype="datetime64[ns]")
+    raw = np.asarray(var.values)
+    if raw.dtype.kind not in "iuf":
+        breach("time", f"must be numeric with CF time units, is {raw.dtype}")
+        return np.array([], dtype="datetime64[ns]")
+    if not np.all(np.isfinite(raw)):
+        breach("time", "every epoch time must be finite")
+        return np.array([], dtype="datetime64[ns]")
+    units = var.attrs.get("units")
+    if not isinstance(units, str) or " since " not in units:
+        breach("time", f"units must be CF time units such as 'seconds since ...', got {units!r}")
+        return np.array([], dtype="datetime64[ns]")
+    try:
+        decoded = xr.decode_cf(xr.Dataset({"time": var})).time.values
+    except Exception:
+        breach("time", f"units {units!r} are not CF time units this reader can decode")
+        return np.array([], dtype="datetime64[ns]")
+    if decoded.dtype.kind != "M":
+        breach("time", f"units {units!r} do not decode to instants")
+        return np.array([], dtype="datetime64[ns]")
+    decoded = decoded.astype("datetime64[ns]")
+    if np.isnat(decoded).any():
+        breach("time", "every epoch time must be finite")
+    elif len(np.unique(decoded)) != len(decoded):
+        breach("time", "epoch times must be unique within a file")
+    return decoded
+
+
+def _read_block_ids(ds: Any, breach: Any) -> npt.NDArray[np.int64]:
+    if "block_id" not in ds.variables:
+        breach("block_id", "variable is required")
+        return np.array([], dtype=np.int64)
+    var = ds["block_id"]
+    if var.dims != ("block",):
+        breach("block_id", f"must have dims ('block',), has {var.dims}")
+        return np.array([], dtype=np.int64)
+    values = np.asarray(var.values)
+    if values.dtype.kind not in "iu":
+        breach("block_id", f"must be an integer variable, is {values.dtype}")
+        return np.array([], dtype=np.int64)
+    values = values.astype(np.int64)
+    unique, counts = np.unique(values, return_counts=True)
+    if (counts > 1).any():
+        dupes = ", ".join(str(v) for v in unique[counts > 1][:5])
+        breach("block_id", f"values must be unique; repeated: {dupes}")
+    return values
+
+
+def _read_coordinate(ds: Any, axis: str, breach: Any, required: bool) -> Any:
+    if axis not in ds.variables:
+        if required:
+            breach(axis, "variable is required")
+        return None
+    var = ds[axis]
+    if var.dims != ("time", "block"):
+        breach(axis, f"must have dims ('time', 'block'), has {var.dims}")
+        return None
+    if np.asarray(var.values).dtype.kind != "f":
+        breach(axis, f"must be a float variable, is {var.dtype}")
+        return None
+    units = var.attrs.get("units")
+    if units != "m":
+        breach(axis, f"units must be 'm', got {units!r}")
+        return None
+    return np.asarray(var.values, dtype=np.float64)
+
+
+def _read_sigma(ds: Any, breach: Any) -> npt.NDArray[np.float64] | None:
+    if "sigma" not in ds.variables:
+        return None
+    var = ds["sigma"]
+    if var.dims != ("time", "block"):
+        breach("sigma", f"must have dims ('time', 'block'), has {var.dims}")
+        return None
+    if var.attrs.get("units") != "m":
+        breach("sigma", f"units must be 'm', got {var.attrs.get('units')!r}")
+        return None
+    values = np.asarray(var.values, dtype=np.float64)
+    if (values[np.isfinite(values)] < 0).any() or np.isinf(values).any():
+        breach("sigma", "uncertainties must be finite and non-negative (NaN for unknown)")
+    return values
+
+
+def _read_scalar_attr(ds: Any, name: str, breach: Any, positive: bool) -> float | None:
+    if name not in ds.attrs:
+        return None
+    value = np.asarray(ds.attrs[name])
+    if value.size != 1 or value.dtype.kind not in "iuf":
+        breach(name, "global attribute must be a single number (metres)")
+        return None
+    number = float(value.reshape(()))
+    if not np.isfinite(number) or number < 0 or (positive and number == 0):
+        rule = "must be finite and positive" if positive else "must be finite and >= 0"
+        breach(name, f"global attribute {rule}, got {number}")
+        return None
+    return number
+
+
+def _read_events(ds: Any, breach: Any) -> npt.NDArray[np.int64] | None:
+    if "event" not in ds.variables:
+        return None
+    var = ds["event"]
+    if var.dims != ("time",):
+        breach("event", f"must have dims ('time',), has {var.dims}")
+        return None
+    values = np.asarray(var.values)
+    if values.dtype.kind not in "iu":
+        breach("event", f"must be an integer variable, is {values.dtype}")
+        return None
+    return values.astype(np.int64)
+
+
+# ---------------------------------------------------------------- writing
+
+
+def write_survey(survey: Survey, path: str | os.PathLike[str], *, classic: bool = False) -> Path:
+    """Write a survey file atomically (a temporary file renamed into place).
+
+    Times are written as integers in the coarsest of seconds, milliseconds,
+    microseconds or nanoseconds since 1970-01-01 that represents every epoch
+    exactly, so a write/read round trip returns the same instants.
+
+    Parameters
+    ----------
+    classic
+        Write netCDF-3 classic (no int64: block ids must fit in int32) instead
+        of netCDF-4.
+    """
+    import xarray as xr
+
+    path = Path(path)
+    ns = survey.times.astype("datetime64[ns]").astype(np.int64)
+    unit, factor = next((u, f) for u, f in _TIME_UNITS if np.all(ns % f == 0))
+    if classic and np.abs(ns // factor).max(initial=0) > np.iinfo(np.int32).max:
+        raise ValueError(
+            "epoch times do not fit netCDF classic's int32 exactly; write netCDF-4 instead"
+        )
+    time_dtype = np.int32 if classic else np.int64
+    block_ids = survey.block_ids.astype(np.int32 if classic else np.int64)
+    if classic and not np.array_equal(block_ids, survey.block_ids):
+        raise ValueError("block ids do not fit in int32, which netCDF classic requires")
+
+    dims = ("time", "block")
+    data_vars: dict[str, Any] = {}
+    for index, axis in enumerate("xyz"[: survey.dims]):
+        data_vars[axis] = (
+            dims,
+            survey.positions[:, :, index],
+            {"units": "m", "long_name": f"measured block centroid {axis}"},
+        )
+    if survey.sigma is not None:
+        sigma_attrs = {"units": "m", "long_name": "standard uncertainty of position"}
+        data_vars["sigma"] = (dims, survey.sigma, sigma_attrs)
+    if survey.events is not None:
+        data_vars["event"] = (
+            ("time",),
+            survey.events.astype(np.int32),
+            {"long_name": "blast or event index preceding the epoch"},
+        )
+    for name, values in survey.truth.items():
+        if not name.startswith("truth_"):
+            raise ValueError(f"ground-truth variable {name!r} must start with 'truth_'")
+        values = np.asarray(values)
+        extra = tuple(f"{name}_dim{i}" for i in range(1, values.ndim))
+        data_vars[name] = (("time", *extra), values)
+    coords = {
+        "time": (
+            ("time",),
+            (ns // factor).astype(time_dtype),
+            {
+                "units": f"{unit} since {_UNIX_EPOCH}",
+                "calendar": "standard",
+                "standard_name": "time",
+                "long_name": "survey epoch",
+            },
+        ),
+        "block_id": (
+            ("block",),
+            block_ids,
+            {"cf_role": "trajectory_id", "long_name": "rock block identity"},
+        ),
+    }
+    attrs: dict[str, Any] = {
+        **survey.attrs,
+        "Conventions": "CF-1.8",
+        "featureType": "trajectory",
+        "gprwarn_format_version": FORMAT_VERSION,
+        "site_id": survey.site_id,
+    }
+    if survey.position_sigma is not None:
+        attrs["position_sigma"] = float(survey.position_sigma)
+    if survey.opening is not None:
+        o = survey.opening
+        attrs.update(zip(OPENING_ATTRS, (o.center_x, o.center_y, o.width, o.height), strict=True))
+    ds = xr.Dataset(data_vars, coords=coords, attrs=attrs)
+    encoding = {
+        "time": {"dtype": time_dtype, "_FillValue": None},
+        "block_id": {"_FillValue": None},
+    }
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        ds.to_netcdf(
+            tmp,
+            engine="netcdf4",
+            format="NETCDF3_CLASSIC" if classic else "NETCDF4",
+            encoding=encoding,
+        )
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
