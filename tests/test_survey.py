@@ -1,0 +1,302 @@
+"""Survey files: the contract, the reader, the writer, ``gprwarn validate``."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gprwarn.cli import main
+from gprwarn.survey import Opening, Survey, SurveyError, read_survey, validate_survey, write_survey
+
+DATA = Path(__file__).parent / "data"
+GOOD = sorted((DATA / "good").glob("*.nc"))
+
+#: broken file -> (variable named, words of the rule named). Made by tests/data/make_corpus.py.
+EXPECTED_BREACH = {
+    "missing_site_id.nc": ("site_id", "is required"),
+    "empty_site_id.nc": ("site_id", "non-empty string"),
+    "missing_time.nc": ("time", "is required"),
+    "missing_block_id.nc": ("block_id", "is required"),
+    "missing_x.nc": ("x", "is required"),
+    "missing_y.nc": ("y", "is required"),
+    "wrong_dims_x.nc": ("x", "must have dims ('time', 'block')"),
+    "wrong_units_x.nc": ("x", "units must be 'm'"),
+    "duplicate_block_id.nc": ("block_id", "unique"),
+    "float_block_id.nc": ("block_id", "integer"),
+    "nonfinite_time.nc": ("time", "finite"),
+    "duplicate_time.nc": ("time", "unique"),
+    "unknown_time_units.nc": ("time", "not CF time units"),
+    "time_units_not_time.nc": ("time", "CF time units"),
+    "all_nan_epoch.nc": ("x", "all NaN"),
+    "half_nan_block.nc": ("x/y", "NaN in every coordinate or none"),
+    "negative_position_sigma.nc": ("position_sigma", ">= 0"),
+    "partial_opening.nc": ("tunnel_*", "or none"),
+    "not_netcdf.nc": ("(file)", "not a readable netCDF file"),
+    "truncated.nc": ("(file)", "not a readable netCDF file"),
+}
+
+
+def test_corpus_covers_every_broken_file():
+    on_disk = {p.name for p in (DATA / "broken").glob("*.nc")}
+    assert on_disk == set(EXPECTED_BREACH)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_BREACH))
+def test_each_breach_is_named(name):
+    path = DATA / "broken" / name
+    variable, words = EXPECTED_BREACH[name]
+    with pytest.raises(SurveyError) as caught:
+        read_survey(path)
+    violations = caught.value.violations
+    assert len(violations) == 1, violations  # each file breaks exactly one rule
+    (violation,) = violations
+    assert violation.file == str(path)
+    assert violation.variable == variable
+    assert words in violation.rule
+    assert str(path) in str(caught.value) and variable in str(caught.value)
+
+
+def test_several_breaches_are_all_reported(tmp_path):
+    import netCDF4
+
+    path = tmp_path / "many.nc"
+    with netCDF4.Dataset(path, "w") as nc:
+        nc.createDimension("time", 1)
+        nc.createDimension("block", 2)
+        b = nc.createVariable("block_id", "i4", ("block",))
+        b[:] = [7, 7]
+    variables = {v.variable for v in validate_survey(path)}
+    assert {"site_id", "time", "block_id", "x", "y"} <= variables
+
+
+def test_missing_file_is_named(tmp_path):
+    path = tmp_path / "nowhere.nc"
+    (violation,) = validate_survey(path)
+    assert violation.file == str(path) and "does not exist" in violation.rule
+
+
+@pytest.mark.parametrize("path", GOOD, ids=lambda p: p.name)
+def test_good_files_read(path):
+    survey = read_survey(path)
+    assert survey.n_epochs >= 1 and survey.n_blocks >= 1
+    assert survey.positions.dtype == np.float64
+    assert np.isfinite(survey.times.astype(np.int64)).all()
+    assert validate_survey(path) == []
+
+
+def test_ring_file_content():
+    survey = read_survey(DATA / "good" / "ring.nc")
+    assert survey.site_id == "ring-test"
+    assert survey.positions.shape == (3, 42, 2)
+    assert survey.opening == Opening(0.0, 0.0, 20.59, 17.49)
+    assert survey.position_sigma == 0.02
+    np.testing.assert_array_equal(survey.events, [0, 1, 2])
+    np.testing.assert_array_equal(np.diff(survey.times), np.timedelta64(86_400, "s"))
+    # The opening closes by 0.2 m an epoch: the mean radius says so, independent of the writer.
+    radii = np.linalg.norm(survey.positions, axis=-1).mean(axis=1)
+    np.testing.assert_allclose(np.diff(radii), -0.2, atol=0.02)
+
+
+def test_three_d_file_has_z():
+    survey = read_survey(DATA / "good" / "three_d.nc")
+    assert survey.dims == 3
+
+
+def test_reader_closes_the_file(tmp_path):
+    path = write_survey(_survey(), tmp_path / "s.nc")
+    read_survey(path)
+    fds = Path("/proc/self/fd")
+    if not fds.exists():
+        pytest.skip("needs /proc to list open files")
+    open_targets = {os.path.realpath(fd) for fd in fds.iterdir() if fd.is_symlink()}
+    assert os.path.realpath(path) not in open_targets
+
+
+def _survey(**changes) -> Survey:
+    rng = np.random.default_rng(1)
+    base = dict(
+        site_id="s1",
+        times=np.array(["2026-03-01T00:00", "2026-03-02T06:30"], dtype="datetime64[ns]"),
+        block_ids=np.array([5, 9, 2]),
+        positions=rng.normal(size=(2, 3, 2)) + 1e6,
+        position_sigma=0.02,
+    )
+    base.update(changes)
+    return Survey(**base)
+
+
+def test_huge_offsets_survive_exactly(tmp_path):
+    survey = _survey()
+    back = read_survey(write_survey(survey, tmp_path / "s.nc"))
+    np.testing.assert_array_equal(back.positions, survey.positions)
+
+
+def test_write_is_atomic(tmp_path, monkeypatch):
+    import xarray as xr
+
+    path = write_survey(_survey(), tmp_path / "s.nc")
+    before = path.read_bytes()
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", fail)
+    with pytest.raises(OSError, match="disk full"):
+        write_survey(_survey(site_id="other"), path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.nc"]  # no temporary left behind
+
+
+def test_written_file_respects_umask(tmp_path):
+    old = os.umask(0o022)
+    try:
+        path = write_survey(_survey(), tmp_path / "s.nc")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_classic_refuses_what_it_cannot_hold(tmp_path):
+    with pytest.raises(ValueError, match="int32"):
+        write_survey(_survey(block_ids=np.array([1, 2, 2**40])), tmp_path / "c.nc", classic=True)
+    sub_second = _survey(
+        times=np.array(["2026-03-01T00:00:00.5", "2026-03-02"], dtype="datetime64[ns]")
+    )
+    with pytest.raises(ValueError, match="int32"):
+        write_survey(sub_second, tmp_path / "c.nc", classic=True)
+    assert not (tmp_path / "c.nc").exists()
+
+
+def test_survey_checks_its_shapes():
+    with pytest.raises(ValueError, match="shape"):
+        _survey(positions=np.zeros((2, 4, 2)))
+    with pytest.raises(ValueError, match="2 or 3 dims"):
+        _survey(positions=np.zeros((2, 3, 4)))
+
+
+def test_truth_names_must_say_truth(tmp_path):
+    with pytest.raises(ValueError, match="truth_"):
+        write_survey(_survey(truth={"crown": np.zeros(2)}), tmp_path / "s.nc")
+
+
+# ---------------------------------------------------------------- properties
+
+
+@st.composite
+def surveys(draw) -> Survey:
+    n_epochs = draw(st.integers(1, 4))
+    n_blocks = draw(st.integers(1, 6))
+    dims = draw(st.sampled_from([2, 3]))
+    step = draw(st.sampled_from([1, 1_000, 1_000_000, 1_000_000_000]))  # ns .. s resolution
+    offsets = draw(
+        st.lists(st.integers(0, 10**6), min_size=n_epochs, max_size=n_epochs, unique=True)
+    )
+    times = np.datetime64("2026-01-01", "ns") + np.array(offsets, dtype=np.int64) * step
+    ids = draw(
+        st.lists(st.integers(-(2**40), 2**40), min_size=n_blocks, max_size=n_blocks, unique=True)
+    )
+    finite = st.floats(-1e7, 1e7, allow_nan=False, allow_infinity=False)
+    flat = draw(
+        st.lists(finite, min_size=n_epochs * n_blocks * dims, max_size=n_epochs * n_blocks * dims)
+    )
+    positions = np.array(flat, dtype=float).reshape(n_epochs, n_blocks, dims)
+    missing = np.array(
+        draw(st.lists(st.booleans(), min_size=n_epochs * n_blocks, max_size=n_epochs * n_blocks))
+    ).reshape(n_epochs, n_blocks)
+    missing[:, 0] = False  # no all-NaN epoch: that breaks the contract
+    positions[missing] = np.nan
+    with_sigma = draw(st.booleans())
+    return Survey(
+        site_id=draw(st.text(st.characters(categories=("L", "N")), min_size=1, max_size=12)),
+        times=times,
+        block_ids=np.array(ids, dtype=np.int64),
+        positions=positions,
+        sigma=np.full((n_epochs, n_blocks), 0.03) if with_sigma else None,
+        position_sigma=draw(st.none() | st.floats(0, 1)),
+        events=np.arange(n_epochs, dtype=np.int64) if draw(st.booleans()) else None,
+        opening=Opening(1.0, 2.0, 20.0, 17.0) if draw(st.booleans()) else None,
+        truth={"truth_state": np.arange(n_epochs)} if draw(st.booleans()) else {},
+    )
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(survey=surveys())
+def test_round_trip(tmp_path, survey):
+    back = read_survey(write_survey(survey, tmp_path / "rt.nc"))
+    assert back.site_id == survey.site_id
+    np.testing.assert_array_equal(back.times, survey.times)
+    np.testing.assert_array_equal(back.block_ids, survey.block_ids)
+    np.testing.assert_array_equal(back.positions, survey.positions)  # NaN == NaN here
+    assert back.position_sigma == survey.position_sigma
+    assert back.opening == survey.opening
+    for name, values in survey.truth.items():
+        np.testing.assert_array_equal(back.truth[name], values)
+    if survey.sigma is not None:
+        np.testing.assert_array_equal(back.sigma, survey.sigma)
+    if survey.events is not None:
+        np.testing.assert_array_equal(back.events, survey.events)
+    digests = [survey.epoch_digest(i) for i in range(survey.n_epochs)]
+    assert [back.epoch_digest(i) for i in range(back.n_epochs)] == digests
+
+
+@settings(max_examples=40, deadline=None)
+@given(survey=surveys(), data=st.data())
+def test_digest_sees_every_change(survey, data):
+    epoch = data.draw(st.integers(0, survey.n_epochs - 1))
+    positions = survey.positions.copy()
+    finite = np.argwhere(np.isfinite(positions[epoch]))
+    block, axis = finite[data.draw(st.integers(0, len(finite) - 1))]
+    positions[epoch, block, axis] = np.nextafter(positions[epoch, block, axis], np.inf)
+    moved = Survey(
+        survey.site_id,
+        survey.times,
+        survey.block_ids,
+        positions,
+        survey.sigma,
+        survey.position_sigma,
+        survey.events,
+    )
+    same = Survey(
+        survey.site_id,
+        survey.times,
+        survey.block_ids,
+        survey.positions.copy(),
+        survey.sigma,
+        survey.position_sigma,
+        survey.events,
+    )
+    assert moved.epoch_digest(epoch) != same.epoch_digest(epoch)
+    assert same.epoch_digest(epoch) == Survey(
+        survey.site_id,
+        survey.times,
+        survey.block_ids,
+        survey.positions,
+        survey.sigma,
+        survey.position_sigma,
+        survey.events,
+    ).epoch_digest(epoch)
+
+
+# ---------------------------------------------------------------- gprwarn validate
+
+
+def test_validate_command_good():
+    result = CliRunner().invoke(main, ["validate", *map(str, GOOD)])
+    assert result.exit_code == 0, result.output
+    assert result.output.count("OK ") == len(GOOD)
+
+
+def test_validate_command_mixed():
+    broken = DATA / "broken" / "duplicate_block_id.nc"
+    result = CliRunner().invoke(main, ["validate", str(GOOD[0]), str(broken)])
+    assert result.exit_code == 1
+    assert f"OK {GOOD[0]}" in result.output
+    assert f"INVALID {broken}: block_id:" in result.output
