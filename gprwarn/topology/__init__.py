@@ -1,0 +1,21 @@
+"""Persistent homology of block clouds: exact Rips barcodes, the fourteen features, the region.
+
+``barcodes`` computes exact H0/H1 diagrams without a dense distance matrix,
+``features`` turns them into the study's Table 1, and ``select_region`` /
+``region_cloud`` pick and follow the blocks around the opening.
+"""
+
+from gprwarn.topology.barcodes import barcodes, rips_threshold
+from gprwarn.topology.features import EXTRA_NAMES, FEATURE_NAMES, features, spacing
+from gprwarn.topology.region import region_cloud, select_region
+
+__all__ = [
+    "EXTRA_NAMES",
+    "FEATURE_NAMES",
+    "barcodes",
+    "features",
+    "region_cloud",
+    "rips_threshold",
+    "select_region",
+    "spacing",
+]

@@ -1,0 +1,309 @@
+"""Exact Vietoris-Rips barcodes (H0, H1) of a block cloud, without the dense distance matrix.
+
+The scale is the edge length (ripser's convention): an edge joins two blocks at
+the distance between them, a triangle enters at its longest edge.
+
+H0 (exact, float64)
+    The H0 deaths of a Rips filtration are the edge lengths of a Euclidean
+    minimum spanning tree (EMST). Every EMST edge ``uv`` has an empty open lune
+    (no block ``w`` with ``max(|uw|, |vw|) < |uv|``, or swapping ``uv`` for the
+    shorter of ``uw``/``vw`` would give a lighter tree), so it is an edge of the
+    relative neighbourhood graph (RNG). An RNG edge's closed diametral disk holds
+    no other block (a block on or inside that disk is strictly closer than
+    ``|uv|`` to both ends), so it is a strict Gabriel edge and lies in *every*
+    Delaunay triangulation, degenerate inputs included. The EMST is therefore
+    the minimum spanning tree of the Delaunay edges.
+
+Duplicate blocks
+    Two blocks at the same position are still two blocks: each duplicate adds
+    one zero-length H0 bar ``(0, 0)``, so the H0 count is the number of blocks.
+    (ripser drops zero-length pairs instead.) Duplicates do not change H1: a
+    duplicate is dominated by its twin at every scale, and removing a dominated
+    vertex is a homotopy equivalence of every flag complex.
+
+H1 (exact up to ripser's float32 rounding)
+    Threshold argument. Let ``uv`` be an edge of length ``r`` whose open lune
+    holds a block ``w``. Then ``uw`` and ``vw`` are strictly shorter than ``r``
+    and the triangle ``uvw`` enters at ``r``, so in the complex at scale ``r``
+    every cycle through ``uv`` is homologous to one through ``uw + wv``: the
+    edges of length ``r`` add no homology class that survives beyond ``r``.
+    Hence every H1 bar of positive length is born at an RNG edge, and no bar is
+    born above ``t_rng``, the longest RNG edge. ripser on the sparse matrix of
+    all edges up to a threshold ``t >= t_rng`` computes the same filtration as
+    the full one up to ``t``: every bar that dies at or below ``t`` is exact,
+    and a bar still alive at ``t`` is reported with an infinite death. Since no
+    bar is born later, ``t`` is raised until no H1 bar is alive at it (in the
+    full filtration every H1 class dies: the complete complex is a simplex).
+
+    The first threshold is guessed so that one ripser run usually suffices:
+    the Delaunay triangles with an edge longer than ``t_rng`` form regions; a
+    region closed off by edges of at most ``t_rng`` is a hole whose boundary
+    cycle is filled (by the full simplex on its blocks) once the scale reaches
+    the diameter of the region's blocks. The guess only sets the cost; the
+    stopping rule above sets the answer.
+
+Numerics
+    The cloud is centred before any distance is taken and all distances are
+    float64, so a site frame offset by 1e6 m gives the same diagrams as the same
+    cloud near the origin. ripser rounds distances to float32: H1 births and
+    deaths carry a relative error of at most about 6e-8 (1.2e-6 m at 20 m).
+    Clouds of lower affine rank (collinear in 2-D, coplanar in 3-D) are
+    projected onto their principal axes, where Delaunay is defined; a cloud on a
+    line has no H1 (the flag complex of an interval graph is contractible per
+    component).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
+from scipy.spatial.distance import pdist
+
+#: Relative size of the smallest singular value below which a cloud counts as flat.
+_RANK_TOLERANCE = 1e-10
+#: Factor by which the threshold grows when H1 classes are still alive at it.
+_GROWTH = 1.25
+
+__all__ = ["barcodes", "rips_threshold"]
+
+
+def barcodes(points: npt.ArrayLike, maxdim: int = 1) -> list[npt.NDArray[np.float64]]:
+    """Exact Vietoris-Rips persistence diagrams H0..H_maxdim of a point cloud.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, d)
+        Block centroids, finite, in any metric frame (d >= 1).
+    maxdim : {0, 1}
+        Highest homology dimension. Survey scenes are 2-D: nothing of
+        dimension 2 is ever built.
+
+    Returns
+    -------
+    list of ndarray
+        ``maxdim + 1`` arrays of shape ``(k, 2)``, float64, rows
+        ``(birth, death)`` with ``np.inf`` for classes that never die. H0 has
+        one row per block: ``n - 1`` finite bars (zero-length ones for
+        duplicate blocks) and one infinite bar. H1 bars are sorted by birth.
+
+    Raises
+    ------
+    ValueError
+        If ``points`` is not a finite 2-D array or ``maxdim`` is not 0 or 1.
+
+    Notes
+    -----
+    The module docstring gives the argument that makes the sparse threshold
+    exact. H0 values are exact float64 edge lengths; H1 values are ripser's
+    float32-rounded edge lengths, returned as float64.
+    """
+    cloud = _as_cloud(points)
+    if maxdim not in (0, 1):
+        raise ValueError(f"maxdim must be 0 or 1 (gprwarn computes H0 and H1), got {maxdim!r}")
+    n = len(cloud)
+    empty = np.empty((0, 2), dtype=np.float64)
+    if n == 0:
+        return [empty.copy() for _ in range(maxdim + 1)]
+
+    unique = np.unique(cloud, axis=0)
+    n_duplicates = n - len(unique)
+    graph = _graph(unique)
+
+    h0_deaths = np.concatenate([np.zeros(n_duplicates), np.sort(graph.mst_lengths)])
+    h0 = np.zeros((n, 2), dtype=np.float64)
+    h0[: n - 1, 1] = h0_deaths
+    h0[n - 1, 1] = np.inf
+    if maxdim == 0:
+        return [h0]
+    if graph.delaunay is None or len(unique) < 4:
+        # Fewer than four distinct blocks, or a flat cloud: no H1 class exists.
+        return [h0, empty]
+    return [h0, _h1(graph)]
+
+
+def rips_threshold(points: npt.ArrayLike) -> float:
+    """The length of the longest RNG edge: no Rips H1 bar of positive length is born above it.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, d)
+
+    Returns
+    -------
+    float
+        0.0 for fewer than two distinct blocks.
+    """
+    cloud = _as_cloud(points)
+    return _graph(np.unique(cloud, axis=0)).t_rng
+
+
+# ---------------------------------------------------------------- internals
+
+
+def _as_cloud(points: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    cloud = np.asarray(points, dtype=np.float64)
+    if cloud.ndim != 2:
+        raise ValueError(f"points must have shape (n, d), got shape {cloud.shape}")
+    if cloud.shape[0] and cloud.shape[1] < 1:
+        raise ValueError(f"points must have at least one coordinate, got shape {cloud.shape}")
+    if not np.all(np.isfinite(cloud)):
+        bad = int(np.nonzero(~np.isfinite(cloud).all(axis=1))[0][0])
+        raise ValueError(
+            f"points must be finite; row {bad} is {cloud[bad].tolist()} "
+            "(drop undetected blocks first, e.g. with region_cloud)"
+        )
+    if len(cloud):
+        # Centre first: distances of far-off-origin coordinates lose digits otherwise.
+        cloud = cloud - cloud.mean(axis=0)
+    return cloud
+
+
+class _Graph:
+    """Delaunay edges, the EMST and the RNG threshold of a cloud of distinct blocks."""
+
+    def __init__(self) -> None:
+        self.points: npt.NDArray[np.float64] = np.empty((0, 1))
+        self.delaunay: Delaunay | None = None
+        self.mst_lengths: npt.NDArray[np.float64] = np.empty(0)
+        self.t_rng = 0.0
+        self.tree: cKDTree | None = None
+
+
+def _graph(unique: npt.NDArray[np.float64]) -> _Graph:
+    graph = _Graph()
+    m = len(unique)
+    graph.points = unique
+    if m < 2:
+        return graph
+    flat = _principal_coordinates(unique)
+    if flat.shape[1] == 1:
+        gaps = np.diff(np.sort(flat[:, 0]))
+        graph.mst_lengths = gaps
+        graph.t_rng = float(gaps.max())
+        return graph
+    try:
+        tri = Delaunay(flat)
+    except QhullError:
+        # Rank looked full but Qhull still found the input degenerate: use all pairs.
+        return _graph_all_pairs(graph, unique)
+    graph.points = flat
+    graph.delaunay = tri
+    i, j = _delaunay_edges(tri)
+    lengths = np.linalg.norm(flat[i] - flat[j], axis=1)
+    mst = minimum_spanning_tree(coo_matrix((lengths, (i, j)), shape=(m, m))).tocoo()
+    graph.mst_lengths = mst.data
+    graph.tree = cKDTree(flat)
+    graph.t_rng = _longest_rng_edge(flat, graph.tree, i, j, lengths)
+    return graph
+
+
+def _graph_all_pairs(graph: _Graph, unique: npt.NDArray[np.float64]) -> _Graph:
+    m = len(unique)
+    i, j = np.triu_indices(m, k=1)
+    lengths = pdist(unique)
+    mst = minimum_spanning_tree(coo_matrix((lengths, (i, j)), shape=(m, m))).tocoo()
+    graph.mst_lengths = mst.data
+    graph.tree = cKDTree(unique)
+    graph.t_rng = _longest_rng_edge(unique, graph.tree, i, j, lengths)
+    return graph
+
+
+def _principal_coordinates(unique: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The cloud in coordinates of its affine span (distances unchanged for a flat cloud)."""
+    centred = unique - unique.mean(axis=0)
+    if len(unique) <= unique.shape[1]:
+        rank = len(unique) - 1
+    else:
+        _, singular, _ = np.linalg.svd(centred, full_matrices=False)
+        rank = int(np.sum(singular > _RANK_TOLERANCE * singular[0]))
+    if rank >= unique.shape[1]:
+        return centred
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    return centred @ vt[: max(rank, 1)].T
+
+
+def _delaunay_edges(tri: Delaunay) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    indptr, indices = tri.vertex_neighbor_vertices
+    i = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+    keep = i < indices
+    return i[keep], indices[keep]
+
+
+def _longest_rng_edge(
+    points: npt.NDArray[np.float64],
+    tree: cKDTree,
+    i: npt.NDArray[np.intp],
+    j: npt.NDArray[np.intp],
+    lengths: npt.NDArray[np.float64],
+) -> float:
+    """Scan candidate edges from the longest down; the first with an empty open lune wins."""
+    for edge in np.argsort(lengths)[::-1]:
+        u, v, r = i[edge], j[edge], lengths[edge]
+        near = np.asarray(tree.query_ball_point(points[u], r), dtype=np.intp)
+        near = near[(near != u) & (near != v)]
+        du = np.linalg.norm(points[near] - points[u], axis=1)
+        dv = np.linalg.norm(points[near] - points[v], axis=1)
+        if not np.any((du < r) & (dv < r)):
+            return float(r)
+    return 0.0
+
+
+def _hole_guess(graph: _Graph, t: float) -> float:
+    """Largest diameter of a closed region of Delaunay triangles with an edge longer than ``t``."""
+    tri = graph.delaunay
+    assert tri is not None
+    pts = graph.points
+    simplices = tri.simplices
+    if simplices.shape[1] != 3:
+        return 0.0  # the region argument is written for 2-D triangles
+    # edge k of a triangle is opposite its vertex k, as in Delaunay.neighbors
+    a, b, c = pts[simplices[:, 0]], pts[simplices[:, 1]], pts[simplices[:, 2]]
+    edge = np.linalg.norm(np.stack([b - c, c - a, a - b], axis=1), axis=2)
+    long_edge = edge > t
+    big = np.nonzero(long_edge.any(axis=1))[0]
+    if big.size == 0:
+        return 0.0
+    index = np.full(len(simplices), -1)
+    index[big] = np.arange(big.size)
+    nb = tri.neighbors[big]
+    crossing = long_edge[big] & (nb >= 0)
+    rows = np.repeat(np.arange(big.size), 3)[crossing.ravel()]
+    cols = index[nb[crossing]]
+    adjacency = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(big.size, big.size))
+    _, label = connected_components(adjacency, directed=False)
+    # A region open to the outside through a long hull edge is a concavity, not a hole.
+    open_region = np.unique(label[(long_edge[big] & (nb < 0)).any(axis=1)])
+    best = 0.0
+    for region in np.setdiff1d(np.unique(label), open_region):
+        vertices = pts[np.unique(simplices[big[label == region]])]
+        if len(vertices) > 64:
+            vertices = vertices[ConvexHull(vertices).vertices]
+        best = max(best, float(pdist(vertices).max()))
+    return best
+
+
+def _h1(graph: _Graph) -> npt.NDArray[np.float64]:
+    from ripser import ripser  # heavy import; commands that never compute barcodes skip it
+
+    pts = graph.points
+    tree = graph.tree
+    assert tree is not None
+    m = len(pts)
+    diameter = float(pdist(pts[ConvexHull(pts).vertices]).max()) if pts.shape[1] > 1 else 0.0
+    t = max(graph.t_rng, _hole_guess(graph, graph.t_rng))
+    while True:
+        t = min(t, diameter)
+        # A hair above t: the kd-tree's rounding must not drop the edge that sets t.
+        pairs = tree.query_pairs(t * (1 + 1e-9), output_type="ndarray")
+        lengths = np.linalg.norm(pts[pairs[:, 0]] - pts[pairs[:, 1]], axis=1)
+        sparse = coo_matrix((lengths, (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+        h1 = ripser(sparse, distance_matrix=True, maxdim=1)["dgms"][1]
+        alive = np.isinf(h1[:, 1])
+        if not alive.any() or t >= diameter:
+            break
+        t *= _GROWTH
+    h1 = np.asarray(h1, dtype=np.float64)
+    return h1[np.lexsort((h1[:, 1], h1[:, 0]))]
