@@ -1,0 +1,230 @@
+"""Hyperparameter selection from closed-form leave-one-out residuals (like ``RidgeCV``).
+
+For each kernel width the kernel matrix is built and diagonalised once
+(:func:`gprwarn.lssvm._base.loo_path`); every ``gamma`` of the grid then costs
+O(n^2), and no model is refitted until the chosen one. The selection is exact
+leave-one-out (not k-fold), on the exact LS-SVM; the fixed-size option is not
+searched.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from sklearn.utils.multiclass import check_classification_targets
+from sklearn.utils.validation import validate_data
+
+from gprwarn.lssvm._base import default_sigma, kernel_matrix, loo_path, standardization
+from gprwarn.lssvm.classifier import LSSVMClassifier, code_targets
+from gprwarn.lssvm.regressor import LSSVMRegressor
+
+#: default regularisation grid: 1e-2 ... 1e6, half a decade apart
+DEFAULT_GAMMAS: tuple[float, ...] = tuple(float(g) for g in np.logspace(-2, 6, 17))
+#: default RBF widths, as multiples of sqrt(n_features) (standardised inputs)
+DEFAULT_SIGMA_FACTORS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
+
+
+class _SelectorMixin:
+    """The grid, the leave-one-out path and the final refit, for both CV estimators."""
+
+    gammas: Sequence[float]
+    sigmas: Sequence[float] | None
+    kernel: str | Callable[..., Any]
+    degree: int
+    coef0: float
+    kernel_params: dict[str, Any] | None
+    standardize: bool
+
+    def _grid(self, n_features: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        gammas = np.asarray(self.gammas, dtype=np.float64).ravel()
+        if gammas.size == 0 or not np.all(np.isfinite(gammas) & (gammas > 0)):
+            raise ValueError(
+                f"gammas must be a non-empty sequence of numbers > 0, got {self.gammas!r}"
+            )
+        if self.kernel != "rbf":
+            return gammas, np.array([default_sigma(n_features)])
+        if self.sigmas is None:
+            sigmas = default_sigma(n_features) * np.asarray(DEFAULT_SIGMA_FACTORS)
+        else:
+            sigmas = np.asarray(self.sigmas, dtype=np.float64).ravel()
+        if sigmas.size == 0 or not np.all(np.isfinite(sigmas) & (sigmas > 0)):
+            raise ValueError(
+                f"sigmas must be a non-empty sequence of numbers > 0, got {self.sigmas!r}"
+            )
+        return gammas, sigmas
+
+    def _loo_grid(
+        self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Leave-one-out residuals, shape ``(n_sigmas, n_gammas, n, m)``, and the grid."""
+        gammas, sigmas = self._grid(X.shape[1])
+        mean, scale = standardization(X, self.standardize)
+        Xs = (X - mean) / scale
+        out = np.empty((len(sigmas), len(gammas), *Y.shape))
+        for w, sigma in enumerate(sigmas):
+            K = kernel_matrix(
+                Xs,
+                Xs,
+                self.kernel,
+                sigma=sigma,
+                degree=self.degree,
+                coef0=self.coef0,
+                kernel_params=self.kernel_params,
+            )
+            out[w] = loo_path(K, Y, gammas)
+        return out, gammas, sigmas
+
+    def _refit(self, final: Any, X: Any, y: Any, gamma: float, sigma: float) -> None:
+        final.set_params(gamma=float(gamma), sigma=float(sigma))
+        final.fit(X, y)
+        for name, value in vars(final).items():
+            if name.endswith("_") and name not in ("n_features_in_", "feature_names_in_"):
+                setattr(self, name, value)
+        self.gamma_ = float(gamma)
+
+
+class LSSVMRegressorCV(_SelectorMixin, LSSVMRegressor):
+    """LS-SVM regression with ``(gamma, sigma)`` chosen by closed-form leave-one-out.
+
+    The score of a grid point is the mean squared leave-one-out residual
+    (over samples and outputs, in standardised target units); the best point
+    is refitted with :class:`~gprwarn.lssvm.LSSVMRegressor`.
+
+    Parameters
+    ----------
+    gammas : sequence of float, default=DEFAULT_GAMMAS (1e-2 ... 1e6, 17 values)
+        Regularisation values to try.
+    sigmas : sequence of float or None, default=None
+        RBF widths to try (standardised units); None means
+        ``sqrt(n_features) * (0.25, 0.5, 1, 2, 4)``. Ignored for other kernels.
+    kernel, degree, coef0, kernel_params, standardize
+        As for :class:`~gprwarn.lssvm.LSSVMRegressor`.
+
+    Attributes
+    ----------
+    gamma_, sigma_ : float
+        The chosen hyperparameters.
+    loo_scores_ : ndarray of shape (n_sigmas, n_gammas)
+        Mean squared leave-one-out residual of every grid point (target units).
+    best_score_ : float
+        The smallest of them.
+    dual_coef_, intercept_, X_fit_, x_mean_, x_scale_, loo_residuals_, jitter_
+        Those of the refitted model.
+    """
+
+    def __init__(
+        self,
+        gammas: Sequence[float] = DEFAULT_GAMMAS,
+        sigmas: Sequence[float] | None = None,
+        kernel: str | Callable[..., Any] = "rbf",
+        degree: int = 3,
+        coef0: float = 1.0,
+        kernel_params: dict[str, Any] | None = None,
+        standardize: bool = True,
+    ) -> None:
+        self.gammas = gammas
+        self.sigmas = sigmas
+        self.kernel = kernel
+        self.degree = degree
+        self.coef0 = coef0
+        self.kernel_params = kernel_params
+        self.standardize = standardize
+
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike) -> LSSVMRegressorCV:
+        """Choose ``(gamma, sigma)`` on the grid, then fit the chosen model; returns self."""
+        X, y = validate_data(self, X, y, dtype=np.float64, multi_output=True, y_numeric=True)
+        Y = np.asarray(y, dtype=np.float64).reshape(len(X), -1)
+        y_scale = Y.std(axis=0)
+        y_scale[~(y_scale > np.finfo(np.float64).tiny * 1e3)] = 1.0
+        residuals, gammas, sigmas = self._loo_grid(X, (Y - Y.mean(axis=0)) / y_scale)
+        scores = np.mean(residuals**2, axis=(2, 3))
+        w, g = np.unravel_index(np.argmin(scores), scores.shape)
+        self.loo_scores_ = np.mean((residuals * y_scale) ** 2, axis=(2, 3))
+        self.best_score_ = float(self.loo_scores_[w, g])
+        final = LSSVMRegressor(
+            kernel=self.kernel,
+            degree=self.degree,
+            coef0=self.coef0,
+            kernel_params=self.kernel_params,
+            standardize=self.standardize,
+        )
+        self._refit(final, X, y, gammas[g], sigmas[w])
+        return self
+
+
+class LSSVMClassifierCV(_SelectorMixin, LSSVMClassifier):
+    """LS-SVM classification with ``(gamma, sigma)`` chosen by closed-form leave-one-out.
+
+    The score of a grid point is its leave-one-out error rate (the class
+    predicted from the leave-one-out decision values ``coded target -
+    residual``); ties, frequent with few samples, go to the smaller mean
+    squared leave-one-out residual of the +-1 coded targets.
+
+    Parameters
+    ----------
+    gammas, sigmas, kernel, degree, coef0, kernel_params, standardize
+        As for :class:`LSSVMRegressorCV`.
+
+    Attributes
+    ----------
+    gamma_, sigma_ : float
+    loo_scores_ : ndarray of shape (n_sigmas, n_gammas)
+        Leave-one-out error rate of every grid point.
+    best_score_ : float
+    classes_, dual_coef_, intercept_, X_fit_, x_mean_, x_scale_, loo_residuals_, jitter_
+        Those of the refitted model.
+    """
+
+    def __init__(
+        self,
+        gammas: Sequence[float] = DEFAULT_GAMMAS,
+        sigmas: Sequence[float] | None = None,
+        kernel: str | Callable[..., Any] = "rbf",
+        degree: int = 3,
+        coef0: float = 1.0,
+        kernel_params: dict[str, Any] | None = None,
+        standardize: bool = True,
+    ) -> None:
+        self.gammas = gammas
+        self.sigmas = sigmas
+        self.kernel = kernel
+        self.degree = degree
+        self.coef0 = coef0
+        self.kernel_params = kernel_params
+        self.standardize = standardize
+
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike) -> LSSVMClassifierCV:
+        """Choose ``(gamma, sigma)`` on the grid, then fit the chosen model; returns self."""
+        X, y = validate_data(self, X, y, dtype=np.float64)
+        check_classification_targets(y)
+        classes = np.unique(y)
+        if len(classes) < 2:
+            raise ValueError(
+                "LSSVMClassifierCV needs samples of at least 2 classes; "
+                f"got 1 class: {classes[0]!r}"
+            )
+        Y = code_targets(y, classes)
+        residuals, gammas, sigmas = self._loo_grid(X, Y)
+        decisions = Y - residuals
+        if len(classes) == 2:
+            wrong = (decisions[..., 0] > 0) != (Y[:, 0] > 0)
+        else:
+            wrong = np.argmax(decisions, axis=-1) != np.argmax(Y, axis=-1)
+        error = wrong.mean(axis=-1)
+        mse = np.mean(residuals**2, axis=(2, 3))
+        order = np.lexsort((mse.ravel(), error.ravel()))
+        w, g = np.unravel_index(order[0], error.shape)
+        self.loo_scores_ = error
+        self.best_score_ = float(error[w, g])
+        final = LSSVMClassifier(
+            kernel=self.kernel,
+            degree=self.degree,
+            coef0=self.coef0,
+            kernel_params=self.kernel_params,
+            standardize=self.standardize,
+        )
+        self._refit(final, X, y, gammas[g], sigmas[w])
+        return self

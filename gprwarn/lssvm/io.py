@@ -1,0 +1,301 @@
+"""Fitted LS-SVM models as plain JSON: no pickle, no code runs when a model is loaded.
+
+A model file is one JSON object::
+
+    {"format": "gprwarn.lssvm", "format_version": 1,
+     "estimator": "LSSVMClassifier",
+     "params": {...},            # get_params(); the kernel must be named, not a callable
+     "fitted": {...},            # every fitted attribute, arrays as nested lists
+     "checksum": "sha256:<hex>"} # of the canonical JSON of the four fields above
+
+Floats are written with Python's shortest round-trip representation, so a
+loaded model predicts bit for bit what the saved one did. Loading checks the
+format and its version, the checksum (any edit or truncation is refused), the
+parameters, and the presence, type, finiteness and shape of every fitted
+attribute against ``n_features_in_`` and the number of outputs or classes;
+each refusal is a :class:`ModelFileError` naming the file, the field and the rule.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gprwarn.lssvm._base import KERNELS
+from gprwarn.lssvm.classifier import LSSVMClassifier
+from gprwarn.lssvm.cv import LSSVMClassifierCV, LSSVMRegressorCV
+from gprwarn.lssvm.regressor import LSSVMRegressor
+
+FORMAT = "gprwarn.lssvm"
+FORMAT_VERSION = 1
+
+_ESTIMATORS: dict[str, type] = {
+    cls.__name__: cls
+    for cls in (LSSVMRegressor, LSSVMClassifier, LSSVMRegressorCV, LSSVMClassifierCV)
+}
+
+
+class ModelFileError(ValueError):
+    """A model file is malformed, tampered with, truncated or of another version."""
+
+    def __init__(self, file: str, field: str, rule: str):
+        self.file, self.field, self.rule = file, field, rule
+        super().__init__(f"{file}: {field}: {rule}")
+
+
+def _canonical(document: dict[str, Any]) -> bytes:
+    body = {k: document[k] for k in ("format", "format_version", "estimator", "params", "fitted")}
+    return json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def save_model(model: Any, path: str | os.PathLike[str]) -> None:
+    """Write a fitted LS-SVM estimator to a JSON model file, atomically.
+
+    Parameters
+    ----------
+    model
+        A fitted :class:`~gprwarn.lssvm.LSSVMRegressor`, ``LSSVMClassifier``,
+        ``LSSVMRegressorCV`` or ``LSSVMClassifierCV``.
+    path
+        Destination; replaced only once the new file is completely written.
+
+    Raises
+    ------
+    TypeError
+        When the model is not one of those, or its kernel is a callable
+        (code cannot be stored as plain data).
+    ValueError
+        When the model is not fitted or holds a non-finite value.
+    """
+    name = type(model).__name__
+    if _ESTIMATORS.get(name) is not type(model):
+        raise TypeError(f"save_model stores gprwarn LS-SVM estimators only, got {name}")
+    if not hasattr(model, "dual_coef_"):
+        raise ValueError(f"{name} is not fitted: call fit before save_model")
+    params = model.get_params(deep=False)
+    if callable(params["kernel"]):
+        raise TypeError("a model with a callable kernel cannot be saved as plain data")
+    if params.get("random_state") is not None and not isinstance(
+        params["random_state"], int | np.integer
+    ):
+        raise TypeError("random_state must be an int or None to be saved")
+    fitted = {
+        k: _plain(v) for k, v in vars(model).items() if k.endswith("_") and not k.startswith("_")
+    }
+    document: dict[str, Any] = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "estimator": name,
+        "params": {k: _plain(v) for k, v in params.items()},
+        "fitted": fitted,
+    }
+    try:
+        canonical = _canonical(document)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} holds a value that is not plain finite data: {exc}") from None
+    document["checksum"] = "sha256:" + hashlib.sha256(canonical).hexdigest()
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w") as out:
+            json.dump(document, out, allow_nan=False, separators=(",", ":"))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_model(path: str | os.PathLike[str]) -> Any:
+    """Read a model file written by :func:`save_model`.
+
+    Returns
+    -------
+    The fitted estimator.
+
+    Raises
+    ------
+    ModelFileError
+        When the file is missing, not JSON, of another format or version,
+        does not match its checksum, or has a missing or malformed field.
+    """
+    file = str(path)
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ModelFileError(file, "(file)", f"cannot be read: {exc.strerror}") from None
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(
+            file, "(file)", f"is not valid JSON (truncated or corrupted?): {exc}"
+        ) from None
+    if not isinstance(document, dict):
+        raise ModelFileError(file, "(file)", "must hold one JSON object")
+    for key in ("format", "format_version", "estimator", "params", "fitted", "checksum"):
+        if key not in document:
+            raise ModelFileError(file, key, "is missing")
+    if document["format"] != FORMAT:
+        raise ModelFileError(file, "format", f"must be {FORMAT!r}, got {document['format']!r}")
+    version = document["format_version"]
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise ModelFileError(file, "format_version", "must be an integer")
+    if version != FORMAT_VERSION:
+        raise ModelFileError(
+            file, "format_version", f"is {version}; this gprwarn reads version {FORMAT_VERSION}"
+        )
+    try:
+        canonical = _canonical(document)
+    except ValueError:
+        raise ModelFileError(file, "fitted", "holds a non-finite number") from None
+    expected = "sha256:" + hashlib.sha256(canonical).hexdigest()
+    if document["checksum"] != expected:
+        raise ModelFileError(
+            file, "checksum", "does not match the content (the file was edited or corrupted)"
+        )
+    cls = _ESTIMATORS.get(document["estimator"])
+    if cls is None:
+        raise ModelFileError(
+            file,
+            "estimator",
+            f"must be one of {sorted(_ESTIMATORS)}, got {document['estimator']!r}",
+        )
+    model = _build(file, cls, document["params"])
+    _restore(file, model, document["fitted"])
+    return model
+
+
+def _build(file: str, cls: type, params: Any) -> Any:
+    if not isinstance(params, dict):
+        raise ModelFileError(file, "params", "must be an object")
+    expected = set(cls().get_params(deep=False))
+    if set(params) != expected:
+        raise ModelFileError(
+            file, "params", f"must have exactly the keys {sorted(expected)}, got {sorted(params)}"
+        )
+    if params["kernel"] not in KERNELS:
+        raise ModelFileError(file, "params.kernel", f"must be one of {KERNELS}")
+    model = cls(**params)
+    if hasattr(model, "gamma"):
+        try:
+            model._check_params()
+        except ValueError as exc:
+            raise ModelFileError(file, "params", str(exc)) from None
+    return model
+
+
+def _array(file: str, fitted: dict[str, Any], key: str, ndims: tuple[int, ...]) -> np.ndarray:
+    if key not in fitted:
+        raise ModelFileError(file, f"fitted.{key}", "is missing")
+    try:
+        value = np.asarray(fitted[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ModelFileError(
+            file, f"fitted.{key}", "must be a rectangular array of numbers"
+        ) from None
+    if value.ndim not in ndims:
+        raise ModelFileError(
+            file,
+            f"fitted.{key}",
+            f"must have {' or '.join(map(str, ndims))} dimensions, got shape {value.shape}",
+        )
+    if not np.all(np.isfinite(value)):
+        raise ModelFileError(file, f"fitted.{key}", "must be finite")
+    return value
+
+
+def _restore(file: str, model: Any, fitted: Any) -> None:
+    if not isinstance(fitted, dict):
+        raise ModelFileError(file, "fitted", "must be an object")
+    d = fitted.get("n_features_in_")
+    if not isinstance(d, int) or isinstance(d, bool) or d < 1:
+        raise ModelFileError(file, "fitted.n_features_in_", "must be a positive integer")
+    X_fit = _array(file, fitted, "X_fit_", (2,))
+    dual = _array(file, fitted, "dual_coef_", (1, 2))
+    intercept = _array(file, fitted, "intercept_", (0, 1))
+    x_mean = _array(file, fitted, "x_mean_", (1,))
+    x_scale = _array(file, fitted, "x_scale_", (1,))
+    sigma = _array(file, fitted, "sigma_", (0,))
+    n_basis = X_fit.shape[0]
+    outputs = 1 if dual.ndim == 1 else dual.shape[1]
+
+    def rule(ok: bool, key: str, text: str) -> None:
+        if not ok:
+            raise ModelFileError(file, f"fitted.{key}", text)
+
+    rule(X_fit.shape[1] == d and n_basis >= 1, "X_fit_", f"must have shape (n_basis >= 1, {d})")
+    rule(dual.shape[0] == n_basis, "dual_coef_", f"must have {n_basis} rows (as X_fit_)")
+    rule(
+        (dual.ndim == 1 and intercept.ndim == 0) or intercept.shape == (outputs,),
+        "intercept_",
+        "must be a number for one output, else one value per dual_coef_ column",
+    )
+    rule(x_mean.shape == (d,), "x_mean_", f"must have shape ({d},)")
+    rule(x_scale.shape == (d,) and bool(np.all(x_scale > 0)), "x_scale_", f"must be ({d},), > 0")
+    rule(float(sigma) > 0, "sigma_", "must be > 0")
+    loo = _array(file, fitted, "loo_residuals_", (dual.ndim,))
+    rule(loo.ndim == 1 or loo.shape[1] == outputs, "loo_residuals_", "must match dual_coef_")
+    values: dict[str, Any] = {
+        "n_features_in_": d,
+        "X_fit_": X_fit,
+        "dual_coef_": dual,
+        "intercept_": float(intercept) if intercept.ndim == 0 else intercept,
+        "x_mean_": x_mean,
+        "x_scale_": x_scale,
+        "sigma_": float(sigma),
+        "loo_residuals_": loo,
+        "jitter_": float(_array(file, fitted, "jitter_", (0,))),
+    }
+    if "feature_names_in_" in fitted:
+        names = fitted["feature_names_in_"]
+        rule(
+            isinstance(names, list) and len(names) == d and all(isinstance(n, str) for n in names),
+            "feature_names_in_",
+            f"must be a list of {d} strings",
+        )
+        values["feature_names_in_"] = np.asarray(names, dtype=object)
+    if isinstance(model, LSSVMClassifier):
+        classes = fitted.get("classes_")
+        rule(isinstance(classes, list) and len(classes) >= 2, "classes_", "must list >= 2 classes")
+        kinds = {type(c) for c in classes}
+        rule(
+            len(kinds) == 1
+            and kinds <= {str, int, float, bool}
+            and len(set(classes)) == len(classes),
+            "classes_",
+            "must be distinct labels of one JSON type",
+        )
+        binary = len(classes) == 2
+        rule(
+            dual.ndim == 1 if binary else (dual.ndim == 2 and outputs == len(classes)),
+            "dual_coef_",
+            "must be 1-D for two classes, else one column per class",
+        )
+        values["classes_"] = np.asarray(classes)
+    else:
+        y_mean = _array(file, fitted, "y_mean_", (1,))
+        y_scale = _array(file, fitted, "y_scale_", (1,))
+        rule(y_mean.shape == (outputs,), "y_mean_", f"must have shape ({outputs},)")
+        rule(y_scale.shape == (outputs,) and bool(np.all(y_scale > 0)), "y_scale_", "must be > 0")
+        values["y_mean_"], values["y_scale_"] = y_mean, y_scale
+    if hasattr(model, "gammas"):
+        values["gamma_"] = float(_array(file, fitted, "gamma_", (0,)))
+        values["best_score_"] = float(_array(file, fitted, "best_score_", (0,)))
+        values["loo_scores_"] = _array(file, fitted, "loo_scores_", (2,))
+    for key in fitted:
+        rule(key in values, key, f"is not a fitted attribute of {type(model).__name__}")
+    for key, value in values.items():
+        setattr(model, key, value)
