@@ -1,0 +1,410 @@
+"""``gprwarn ingest``, ``status``, ``history`` and ``report``: the monitoring commands.
+
+``status`` runs from cron every few minutes, so this module imports only
+click at load time, and ``status``/``history`` import only the store and the
+rule levels (sqlite3, json, numpy): never scipy, ripser, xarray or matplotlib.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import time
+from typing import Any
+
+import click
+
+_DB_HELP = (
+    "The store (SQLite file). Default: $GPRWARN_DB, else "
+    "$XDG_DATA_HOME/gprwarn/gprwarn.sqlite (~/.local/share/gprwarn/gprwarn.sqlite)."
+)
+_DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?)\s*([smhdw]?)\s*$")
+_SECONDS = {"": 1, "s": 1, "m": 60, "h": 3600, "d": 86400, "w": 604800}
+
+
+def _db_option(command: Any) -> Any:
+    return click.option("--db", type=click.Path(dir_okay=False), default=None, help=_DB_HELP)(
+        command
+    )
+
+
+def parse_duration(text: str) -> float:
+    """Seconds in ``"90"``, ``"90s"``, ``"15m"``, ``"36h"``, ``"2d"`` or ``"1w"``."""
+    match = _DURATION.match(text)
+    if not match:
+        raise click.BadParameter(f"{text!r} is not a duration such as 90s, 15m, 36h, 2d or 1w")
+    return float(match.group(1)) * _SECONDS[match.group(2)]
+
+
+def _iso(time_ns: int) -> str:
+    seconds, ns = divmod(int(time_ns), 1_000_000_000)
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(seconds))
+    return f"{stamp}{f'.{ns:09d}'.rstrip('0') if ns else ''}Z"
+
+
+# ---------------------------------------------------------------- ingest
+
+
+@click.command()
+@click.argument("paths", nargs=-1, required=True)
+@_db_option
+@click.option("--replace", is_flag=True, help="Replace stored epochs whose content differs.")
+@click.option(
+    "-j",
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Worker processes (netCDF is not thread-safe, so processes, not threads).",
+)
+@click.option(
+    "--region-size",
+    type=click.IntRange(min=3),
+    default=42,
+    show_default=True,
+    help="Blocks in the region of interest of a new site.",
+)
+@click.option(
+    "--band-z",
+    type=click.FloatRange(min=0, min_open=True),
+    default=4.0,
+    show_default=True,
+    help="Noise band half-width in standard deviations, for a new site.",
+)
+@click.option(
+    "--critical-factor",
+    type=click.FloatRange(min=1),
+    default=3.0,
+    show_default=True,
+    help="CRITICAL when the drop exceeds this many noise bands, for a new site.",
+)
+@click.option("-q", "--quiet", is_flag=True, help="Print only rejections and the summary.")
+def ingest(
+    paths: tuple[str, ...],
+    db: str | None,
+    replace: bool,
+    jobs: int,
+    region_size: int,
+    band_z: float,
+    critical_factor: float,
+    quiet: bool,
+) -> None:
+    """Ingest survey files, directories (every *.nc below) and globs into the store.
+
+    Each file is validated and stored whole in one transaction, or rejected
+    with one line naming the file, the field and the rule. Files already
+    ingested are recognised by content and skipped.
+
+    Exit status: 0 when every file was stored or unchanged, 1 when any file
+    was rejected (the others are still stored), 2 for a usage error.
+    """
+    from gprwarn.ingest import REJECTED, expand_paths, ingest_paths
+    from gprwarn.rules import WarningSettings
+    from gprwarn.store import StoreError
+
+    settings = WarningSettings(
+        region_size=region_size, band_z=band_z, critical_factor=critical_factor
+    )
+    files = expand_paths(paths)
+    counts = {"stored": 0, "unchanged": 0, "rejected": 0, "epochs": 0}
+    tty = sys.stdout.isatty() and not quiet
+    bar: Any = None
+
+    def on_result(result: Any) -> None:
+        counts[result.status] += 1
+        counts["epochs"] += result.stored + result.replaced
+        if result.status == REJECTED:
+            click.echo(result.line(), err=True)
+        elif not quiet and not tty:
+            click.echo(result.line())
+        if bar is not None:
+            bar.update(1, result.path)
+
+    started = time.perf_counter()
+    try:
+        if tty:
+            with click.progressbar(length=len(files), label="ingest", show_pos=True) as bar:
+                ingest_paths(
+                    db, files, replace=replace, jobs=jobs, settings=settings, on_result=on_result
+                )
+        else:
+            ingest_paths(
+                db, files, replace=replace, jobs=jobs, settings=settings, on_result=on_result
+            )
+    except StoreError as exc:
+        click.echo(f"gprwarn ingest: {exc}", err=True)
+        raise SystemExit(1) from None
+    elapsed = time.perf_counter() - started
+    click.echo(
+        f"{len(files)} files: {counts['stored']} stored ({counts['epochs']} new epochs), "
+        f"{counts['unchanged']} unchanged, {counts['rejected']} rejected, in {elapsed:.1f} s",
+        err=tty,
+    )
+    if counts["rejected"]:
+        raise SystemExit(1)
+
+
+# ---------------------------------------------------------------- status
+
+
+def site_status(
+    store: Any, site_id: str, *, max_age_s: float | None = None, now_s: float | None = None
+) -> dict[str, Any]:
+    """The status of one site as plain data: level, reason and the numbers behind them."""
+    from gprwarn.ingest import observation
+    from gprwarn.rules import Level, Reference, WarningSettings, drop_band, relative_drop
+
+    site = store.get_site(site_id)
+    out: dict[str, Any] = {"site_id": site_id}
+    if site is None:
+        out.update(level="UNKNOWN", reason=f"site {site_id!r} is not in the store", findings=[])
+        return out
+    latest = store.latest([site_id])
+    if not latest:
+        out.update(level="UNKNOWN", reason="no epoch stored for this site", findings=[])
+        return out
+    summary = latest[0]
+    reference = Reference.from_dict(site.reference)
+    settings = WarningSettings.from_dict(site.settings)
+
+    obs = observation(summary)
+    bounds = drop_band(reference, obs)
+    level, findings = Level(summary.level), list(summary.findings)
+    now_s = time.time() if now_s is None else now_s
+    age = now_s - summary.time_ns / 1e9
+    limit = max_age_s if max_age_s is not None else settings.stale_after_s
+    out.update(
+        latest_epoch=_iso(summary.time_ns),
+        event=summary.event,
+        age_s=age,
+        h1_longest_length=summary.features.get("h1_longest_length"),
+        reference_h1_longest_length=reference.h1_longest_length,
+        reference_epoch=_iso(reference.time_ns),
+        relative_drop=relative_drop(reference, obs),
+        noise_band_low=None if bounds is None else bounds[0],
+        noise_band_high=None if bounds is None else bounds[1],
+        critical_drop=None if bounds is None else settings.critical_factor * bounds[1],
+        h1_count=summary.features.get("h1_count"),
+        n_missing=summary.n_missing,
+        n_region=summary.n_region,
+        source=summary.source,
+    )
+    if limit is not None and age > limit:
+        stale = {
+            "rule": "stale",
+            "level": "UNKNOWN",
+            "reason": f"latest survey is {age / 86400:.1f} d old, older than "
+            f"{limit / 86400:.3g} d (the level before was {level.name})",
+            "value": age,
+            "threshold": limit,
+        }
+        level, findings = Level.UNKNOWN, [stale]
+    reason = "; ".join(f"{f['rule']}: {f['reason']}" for f in findings) or (
+        "longest H1 bar within its noise band"
+    )
+    out.update(level=level.name, reason=reason, findings=findings)
+    return out
+
+
+def _status_line(s: dict[str, Any]) -> str:
+    if "latest_epoch" not in s:
+        return f"{s['level']} {s['site_id']}: {s['reason']}"
+    band = "unknown" if s["noise_band_high"] is None else f"{s['noise_band_high']:.2%}"
+    event = "" if s["event"] is None else f" (event {s['event']})"
+    return (
+        f"{s['level']} {s['site_id']}: epoch {s['latest_epoch']}{event}, longest H1 bar "
+        f"{s['h1_longest_length']:.3f} m (reference {s['reference_h1_longest_length']:.3f} m), "
+        f"drop {s['relative_drop']:.2%} (noise band {band}), {s['h1_count']:g} H1 bars: "
+        f"{s['reason']}"
+    )
+
+
+def _perfdata(s: dict[str, Any]) -> str:
+    """Monitoring-plugin performance data: 'label'=value[UOM];warn;crit;min;max."""
+    if "latest_epoch" not in s:
+        return ""
+    label = s["site_id"].replace("'", "''")
+
+    def pct(value: float | None) -> str:
+        return "" if value is None else f"{100 * value:.4g}"
+
+    return " ".join(
+        [
+            f"'{label} h1_drop'={pct(s['relative_drop'])}%;{pct(s['noise_band_high'])};"
+            f"{pct(s['critical_drop'])};;",
+            f"'{label} h1_longest'={s['h1_longest_length']:.4f};;;0;",
+            f"'{label} h1_count'={s['h1_count']:g};;;0;",
+            f"'{label} missing'={s['n_missing']};;;0;{s['n_region']}",
+        ]
+    )
+
+
+@click.command()
+@click.argument("sites", nargs=-1)
+@_db_option
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per site, in a list.")
+@click.option("--perfdata", is_flag=True, help="Append monitoring-plugin performance data.")
+@click.option(
+    "--max-age",
+    default=None,
+    metavar="DURATION",
+    help="UNKNOWN when the latest survey is older (90s, 15m, 36h, 2d, 1w).",
+)
+def status(
+    sites: tuple[str, ...], db: str | None, as_json: bool, perfdata: bool, max_age: str | None
+) -> None:
+    """The warning level of each site (all sites when none is named).
+
+    Exit status follows the monitoring-plugin convention, the worst over the
+    sites shown: 0 OK, 1 WARNING, 2 CRITICAL, 3 UNKNOWN (CRITICAL is worst,
+    then WARNING, then UNKNOWN).
+    """
+    from gprwarn.rules import Level, worst
+    from gprwarn.store import StoreError, open_store, resolve_db_path
+
+    max_age_s = None if max_age is None else parse_duration(max_age)
+    try:
+        store = open_store(db, create=False)
+    except StoreError as exc:
+        _unknown_exit(str(exc), as_json)
+    with store:
+        wanted = list(sites) or store.site_ids()
+        if not wanted:
+            _unknown_exit(f"the store {resolve_db_path(db)} holds no site yet", as_json)
+        rows = [site_status(store, s, max_age_s=max_age_s) for s in wanted]
+    level = worst([Level[r["level"]] for r in rows])
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+    else:
+        order = {"CRITICAL": 0, "WARNING": 1, "UNKNOWN": 2, "OK": 3}
+        rows.sort(key=lambda r: (order[r["level"]], r["site_id"]))
+        lines = [_status_line(r) for r in rows]
+        if perfdata:
+            # The plugin convention reads performance data after the first line's '|'.
+            perf = " ".join(p for p in (_perfdata(r) for r in rows) if p)
+            lines[0] = f"{lines[0]} | {perf}"
+        click.echo("\n".join(lines))
+    raise SystemExit(int(level))
+
+
+def _unknown_exit(reason: str, as_json: bool) -> None:
+    if as_json:
+        click.echo(json.dumps([{"site_id": None, "level": "UNKNOWN", "reason": reason}]))
+    else:
+        click.echo(f"UNKNOWN: {reason}")
+    raise SystemExit(3)
+
+
+# ---------------------------------------------------------------- history
+
+
+def history_rows(store: Any, site_id: str) -> list[dict[str, Any]]:
+    """Every epoch of a site in time order: features, level and why."""
+    from gprwarn.ingest import observation
+    from gprwarn.rules import Level, Reference, drop_band, relative_drop
+
+    site = store.get_site(site_id)
+    if site is None:
+        return []
+    reference = Reference.from_dict(site.reference)
+    rows = []
+    for summary in store.summaries(site_id):
+        obs = observation(summary)
+        bounds = drop_band(reference, obs)
+        rows.append(
+            {
+                "time": _iso(summary.time_ns),
+                "event": summary.event,
+                "level": Level(summary.level).name,
+                "reason": "; ".join(f"{f['rule']}: {f['reason']}" for f in summary.findings),
+                "relative_drop": relative_drop(reference, obs),
+                "noise_band_high": None if bounds is None else bounds[1],
+                "sigma": summary.sigma,
+                "n_missing": summary.n_missing,
+                **summary.features,
+                "source": summary.source,
+            }
+        )
+    return rows
+
+
+@click.command()
+@click.argument("site")
+@_db_option
+@click.option("--csv", "as_csv", is_flag=True, help="Comma-separated values, one row an epoch.")
+@click.option("--json", "as_json", is_flag=True, help="A JSON list, one object an epoch.")
+def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
+    """Every epoch of SITE, in time order: its features and its level.
+
+    Exit status 0, or 1 when the site is not in the store.
+    """
+    from gprwarn.store import open_store
+
+    if as_csv and as_json:
+        raise click.UsageError("give at most one of --csv and --json")
+    with open_store(db, create=False) as store:
+        rows = history_rows(store, site)
+    if not rows:
+        click.echo(f"gprwarn history: site {site!r} is not in the store", err=True)
+        raise SystemExit(1)
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+    elif as_csv:
+        import csv
+
+        writer = csv.DictWriter(sys.stdout, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    else:
+        click.echo(
+            f"{'time':<21} {'event':>5} {'level':<8} {'H1 longest':>10} {'drop':>7} "
+            f"{'band':>6} {'H1':>3}  reason"
+        )
+        for r in rows:
+            band = "" if r["noise_band_high"] is None else f"{r['noise_band_high']:.2%}"
+            event = "" if r["event"] is None else r["event"]
+            click.echo(
+                f"{r['time']:<21} {event:>5} {r['level']:<8} "
+                f"{r.get('h1_longest_length', float('nan')):>10.3f} "
+                f"{r['relative_drop']:>7.2%} {band:>6} {r.get('h1_count', 0):>3g}  {r['reason']}"
+            )
+
+
+# ---------------------------------------------------------------- report
+
+
+@click.command()
+@click.argument("site")
+@_db_option
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Directory for the PNG files and index.html.",
+)
+@click.option(
+    "--epoch",
+    "epochs",
+    multiple=True,
+    metavar="TIME",
+    help="Draw the barcode of this epoch (ISO time); repeatable. Default: the "
+    "reference, the first epoch of each new level, and the latest.",
+)
+def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> None:
+    """Pictures of SITE for an engineer: barcodes, longest H1 bar and H1 count over time.
+
+    Exit status 0, or 1 when the site is not in the store.
+    """
+    from gprwarn.report import ReportError, make_report
+    from gprwarn.store import open_store
+
+    with open_store(db, create=False) as store:
+        try:
+            index = make_report(store, site, out_dir, epochs=list(epochs) or None)
+        except ReportError as exc:
+            click.echo(f"gprwarn report: {exc}", err=True)
+            raise SystemExit(1) from None
+    click.echo(f"wrote {index}")

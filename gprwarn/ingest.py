@@ -1,0 +1,499 @@
+"""Ingest survey files into the store: validate, region, barcodes, features, warning, store.
+
+One file is one write transaction: it is stored whole or not at all. The heavy
+work (reading the netCDF file, barcodes, features) happens before the
+transaction opens, so concurrent ingests hold the write lock only for the few
+milliseconds of the inserts and the re-evaluation of the warnings.
+
+Idempotence: a file whose bytes were ingested before is recognised by its
+sha256 and skipped without being read; an epoch already stored with the same
+content (``Survey.epoch_digest``) is skipped; the same epoch with different
+content makes the whole file refused unless ``replace``. Epochs may arrive out
+of order: after every file the warnings of the site are re-evaluated in time
+order from the earliest epoch the file added.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import os
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gprwarn.rules import (
+    Observation,
+    Reference,
+    WarningSettings,
+    build_rules,
+    estimate_noise_band,
+    evaluate,
+    lookback,
+)
+from gprwarn.store import Assessment, EpochRecord, EpochSummary, SiteRecord, Store, open_store
+
+#: What ``ingest`` did with one file.
+STORED, UNCHANGED, REJECTED = "stored", "unchanged", "rejected"
+
+
+@dataclass(frozen=True)
+class FileResult:
+    """The outcome of ingesting one file.
+
+    ``status`` is ``"stored"`` (at least one epoch written, or all epochs were
+    already there), ``"unchanged"`` (the same bytes were ingested before) or
+    ``"rejected"`` (nothing of the file was stored; ``message`` says why,
+    naming the file, the field and the rule).
+    """
+
+    path: str
+    status: str
+    site_id: str | None = None
+    stored: int = 0
+    skipped: int = 0
+    replaced: int = 0
+    message: str = ""
+
+    def line(self) -> str:
+        """One line for a person or a log."""
+        if self.status == REJECTED:
+            return f"REJECTED {self.message}"
+        if self.status == UNCHANGED:
+            return f"unchanged {self.path}: {self.message}"
+        parts = [f"{self.stored} epoch{'s' * (self.stored != 1)} stored"]
+        if self.replaced:
+            parts.append(f"{self.replaced} replaced")
+        if self.skipped:
+            parts.append(f"{self.skipped} already stored, skipped")
+        return f"stored {self.path}: site {self.site_id}: {', '.join(parts)}"
+
+
+class _Rejected(Exception):
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.message = message
+
+
+class _SiteChanged(Exception):
+    """Another process created the site with another region while we computed."""
+
+
+# ---------------------------------------------------------------- paths
+
+
+def expand_paths(paths: Iterable[str | os.PathLike[str]]) -> list[str]:
+    """Files, directories (every ``*.nc`` below, sorted) and globs, in order, once each.
+
+    A pattern that matches nothing and a path that does not exist are kept, so
+    that ingesting them reports the problem by name.
+    """
+    out: list[str] = []
+    seen: set[str] = set()
+
+    def add(path: str) -> None:
+        key = os.path.abspath(path)
+        if key not in seen:
+            seen.add(key)
+            out.append(path)
+
+    for raw in paths:
+        path = os.fspath(raw)
+        if os.path.isdir(path):
+            for found in sorted(Path(path).rglob("*.nc")):
+                if found.is_file() and not found.name.startswith("."):
+                    add(str(found))
+        elif not os.path.exists(path) and glob.has_magic(path):
+            matches = sorted(glob.glob(path, recursive=True))
+            for found in matches or [path]:
+                if os.path.isdir(found):
+                    out.extend(p for p in expand_paths([found]) if os.path.abspath(p) not in seen)
+                    seen.update(os.path.abspath(p) for p in out)
+                else:
+                    add(found)
+        else:
+            add(path)
+    return out
+
+
+def file_hash(path: str | os.PathLike[str]) -> str:
+    """sha256 of the file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------- the site
+
+
+def reference_index(survey: Any) -> int:
+    """The epoch a new site is referred to: event 0 if the file has one, else its earliest."""
+    if survey.events is not None:
+        zero = np.nonzero(survey.events == 0)[0]
+        if zero.size:
+            return int(zero[np.argmin(survey.times[zero])])
+    return int(np.argmin(survey.times))
+
+
+def _opening_center(survey: Any, positions: npt.NDArray[np.float64]) -> Any:
+    if survey.opening is None:
+        return None
+    center = survey.opening.center
+    if positions.shape[1] == 3:
+        # The opening is given in plan (x, y); centre it at the blocks' mean height.
+        center = np.r_[center, np.nanmean(positions[:, 2])]
+    return center
+
+
+def new_site(survey: Any, settings: WarningSettings) -> SiteRecord:
+    """Choose the reference epoch, the region and the noise band of a site seen first here."""
+    from gprwarn.topology import barcodes, features, region_cloud, select_region
+
+    index = reference_index(survey)
+    positions = survey.positions[index]
+    detected = int(np.isfinite(positions).all(axis=1).sum())
+    k = min(settings.region_size, detected)
+    region_ids = np.asarray(
+        select_region(positions, survey.block_ids, center=_opening_center(survey, positions), k=k),
+        dtype=np.int64,
+    )
+    cloud, _ = region_cloud(positions, survey.block_ids, region_ids)
+    reference_features = features(barcodes(cloud, maxdim=1))
+    sigma = survey.uncertainty(index)
+    band = None
+    if sigma is not None and sigma > 0:
+        band = estimate_noise_band(
+            cloud, sigma, band_z=settings.band_z, samples=settings.noise_samples
+        )
+    reference = Reference(
+        time_ns=int(survey.times[index].astype("datetime64[ns]").astype(np.int64)),
+        h1_longest_length=float(reference_features["h1_longest_length"]),
+        h1_count=float(reference_features["h1_count"]),
+        sigma=sigma,
+        n_region=len(region_ids),
+        band=band,
+    )
+    return SiteRecord(
+        site_id=survey.site_id,
+        reference_ns=reference.time_ns,
+        region_ids=region_ids,
+        reference=reference.to_dict(),
+        settings=settings.to_dict(),
+    )
+
+
+def _region_positions(
+    positions: npt.NDArray[np.float64],
+    block_ids: npt.NDArray[np.int64],
+    region_ids: npt.NDArray[np.int64],
+) -> npt.NDArray[np.float64]:
+    """The region's positions in region order, NaN for blocks absent from the file."""
+    order = np.argsort(block_ids)
+    where = np.searchsorted(block_ids[order], region_ids)
+    where = np.clip(where, 0, len(block_ids) - 1)
+    found = block_ids[order][where] == region_ids
+    out = np.full((len(region_ids), positions.shape[1]), np.nan)
+    out[found] = positions[order][where[found]]
+    return out
+
+
+def _epoch_record(
+    survey: Any, index: int, site: SiteRecord, digest: str, source: str, content_hash: str
+) -> EpochRecord:
+    from gprwarn.topology import barcodes, features, region_cloud
+
+    positions = survey.positions[index]
+    cloud, n_missing = region_cloud(positions, survey.block_ids, site.region_ids)
+    diagrams = barcodes(cloud, maxdim=1) if len(cloud) else [np.empty((0, 2))] * 2
+    feats = features(diagrams) if len(cloud) else {}
+    truth = {}
+    for name, values in survey.truth.items():
+        values = np.asarray(values)
+        if values.ndim == 1 and values.dtype.kind in "iufb":
+            truth[name] = float(values[index])
+    return EpochRecord(
+        site_id=survey.site_id,
+        time_ns=int(survey.times[index].astype("datetime64[ns]").astype(np.int64)),
+        digest=digest,
+        source=source,
+        file_hash=content_hash,
+        event=None if survey.events is None else int(survey.events[index]),
+        sigma=survey.uncertainty(index),
+        region_positions=_region_positions(positions, survey.block_ids, site.region_ids),
+        n_missing=int(n_missing),
+        diagrams=[np.asarray(d, dtype=np.float64) for d in diagrams[:2]],
+        features={k: float(v) for k, v in feats.items()},
+        truth=truth,
+    )
+
+
+# ---------------------------------------------------------------- warnings
+
+
+def observation(summary: EpochSummary | EpochRecord) -> Observation:
+    n_region = (
+        summary.n_region
+        if isinstance(summary, EpochSummary)
+        else int(summary.region_positions.shape[0])
+    )
+    return Observation(
+        time_ns=summary.time_ns,
+        features=summary.features,
+        sigma=summary.sigma,
+        n_missing=summary.n_missing,
+        n_region=n_region,
+    )
+
+
+def reevaluate(store: Store, site: SiteRecord, since_ns: int | None = None) -> int:
+    """Re-evaluate the warnings of a site's epochs at or after ``since_ns``, in time order.
+
+    Reads only the stored features (no file, no barcode). Returns how many
+    epochs were evaluated. Must run inside a transaction.
+    """
+    settings = WarningSettings.from_dict(site.settings)
+    rules = build_rules(settings)
+    reference = Reference.from_dict(site.reference)
+    summaries = store.summaries(site.site_id, since_ns=since_ns, lookback=lookback(rules))
+    history = [observation(s) for s in summaries]
+    assessments = []
+    for index, summary in enumerate(summaries):
+        if since_ns is not None and summary.time_ns < since_ns:
+            continue
+        verdict = evaluate(rules, reference, history, index)
+        findings = [f.to_dict() for f in verdict.findings]
+        assessments.append(Assessment(summary.time_ns, int(verdict.level), findings))
+    store.set_assessments(site.site_id, assessments)
+    return len(assessments)
+
+
+# ---------------------------------------------------------------- one file
+
+
+def ingest_file(
+    store: Store,
+    path: str | os.PathLike[str],
+    *,
+    replace: bool = False,
+    settings: WarningSettings | None = None,
+) -> FileResult:
+    """Ingest one survey file in one transaction; never raises for a bad file.
+
+    Parameters
+    ----------
+    store
+        Where to store it.
+    replace
+        Overwrite stored epochs whose content differs (otherwise the file is refused).
+    settings
+        Warning settings for a site this file creates; an existing site keeps its own.
+    """
+    from gprwarn.survey import SurveyError, read_survey
+
+    name = os.fspath(path)
+    settings = settings or WarningSettings()
+    try:
+        content_hash = file_hash(name)
+    except FileNotFoundError:
+        return FileResult(name, REJECTED, message=f"{name}: (file): file does not exist")
+    except OSError as exc:
+        return FileResult(name, REJECTED, message=f"{name}: (file): cannot read: {exc}")
+    if not replace and store.file_known(content_hash):
+        return FileResult(name, UNCHANGED, message="same content as an ingested file, skipped")
+    try:
+        survey = read_survey(name)
+    except SurveyError as exc:
+        return FileResult(name, REJECTED, message="; ".join(str(v) for v in exc.violations))
+
+    digests = [survey.epoch_digest(i) for i in range(survey.n_epochs)]
+    times = [int(t) for t in survey.times.astype("datetime64[ns]").astype(np.int64)]
+    try:
+        for _attempt in range(5):
+            site = store.get_site(survey.site_id)
+            if site is None:
+                site = new_site(survey, settings)
+            todo = _plan(store, survey, site, times, digests, name, replace)
+            records = [
+                _epoch_record(survey, i, site, digests[i], name, content_hash) for i in todo
+            ]
+            try:
+                return _commit(
+                    store,
+                    survey,
+                    site,
+                    records,
+                    times,
+                    digests,
+                    name,
+                    content_hash,
+                    replace,
+                )
+            except _SiteChanged:
+                continue
+        raise _Rejected(f"{name}: site_id: site {survey.site_id!r} kept changing; try again")
+    except _Rejected as exc:
+        return FileResult(name, REJECTED, site_id=survey.site_id, message=exc.message)
+
+
+def _plan(
+    store: Store,
+    survey: Any,
+    site: SiteRecord,
+    times: Sequence[int],
+    digests: Sequence[str],
+    name: str,
+    replace: bool,
+) -> list[int]:
+    """Indices of the file's epochs to compute and store; refuses a conflicting file."""
+    stored = store.epoch_digests(site.site_id, times)
+    todo = []
+    for i, (t, digest) in enumerate(zip(times, digests, strict=True)):
+        if t in stored and stored[t][0] == digest:
+            continue
+        if t in stored and not replace:
+            raise _Rejected(_conflict(name, survey, i, stored[t][1]))
+        todo.append(i)
+    return todo
+
+
+def _conflict(name: str, survey: Any, index: int, other: str) -> str:
+    when = np.datetime_as_string(survey.times[index], unit="s")
+    return (
+        f"{name}: x/y: epoch {when}Z of site {survey.site_id!r} is already stored with "
+        f"different content (from {other}); use --replace to replace it"
+    )
+
+
+def _commit(
+    store: Store,
+    survey: Any,
+    site: SiteRecord,
+    records: list[EpochRecord],
+    times: Sequence[int],
+    digests: Sequence[str],
+    name: str,
+    content_hash: str,
+    replace: bool,
+) -> FileResult:
+    with store.transaction():
+        current = store.get_site(site.site_id)
+        if current is None:
+            store.put_site(site)
+        elif not np.array_equal(current.region_ids, site.region_ids) or (
+            current.reference != site.reference
+        ):
+            # Another process created the site while we computed, on another reference:
+            # our features belong to a region the site does not have. Compute again.
+            raise _SiteChanged
+        # Under the write lock, look again: another process may have stored some epochs.
+        stored = store.epoch_digests(site.site_id, [r.time_ns for r in records])
+        fresh, replaced = [], 0
+        for r in records:
+            if r.time_ns in stored:
+                if stored[r.time_ns][0] == r.digest:
+                    continue
+                if not replace:
+                    index = times.index(r.time_ns)
+                    raise _Rejected(_conflict(name, survey, index, stored[r.time_ns][1]))
+                replaced += 1
+            fresh.append(r)
+        if fresh:
+            store.put_epochs(fresh, replace=replace)
+            reevaluate(store, site, since_ns=min(r.time_ns for r in fresh))
+        store.record_file(content_hash, name, site.site_id, len(times))
+    return FileResult(
+        name,
+        STORED,
+        site_id=site.site_id,
+        stored=len(fresh) - replaced,
+        replaced=replaced,
+        skipped=len(times) - len(fresh),
+    )
+
+
+# ---------------------------------------------------------------- a batch
+
+_WORKER_STORE: Store | None = None
+_WORKER_OPTIONS: dict[str, Any] = {}
+
+
+def _worker_init(db: str, replace: bool, settings: dict[str, Any]) -> None:
+    global _WORKER_STORE
+    _WORKER_STORE = open_store(db)
+    _WORKER_OPTIONS.update(replace=replace, settings=WarningSettings.from_dict(settings))
+
+
+def _worker_ingest(path: str) -> FileResult:
+    assert _WORKER_STORE is not None
+    return ingest_file(_WORKER_STORE, path, **_WORKER_OPTIONS)
+
+
+def ingest_paths(
+    db: str | os.PathLike[str] | None,
+    paths: Iterable[str | os.PathLike[str]],
+    *,
+    replace: bool = False,
+    jobs: int = 1,
+    settings: WarningSettings | None = None,
+    on_result: Callable[[FileResult], None] | None = None,
+) -> list[FileResult]:
+    """Ingest files, directories and globs into the store at ``db``.
+
+    Parameters
+    ----------
+    db
+        The store (resolved by :func:`gprwarn.store.resolve_db_path`).
+    jobs
+        Worker processes. netCDF/HDF5 is not thread-safe, so files are spread
+        over processes, each with its own store connection; SQLite's write
+        lock serialises their short transactions.
+    on_result
+        Called with each file's result as it completes (progress reporting).
+
+    Returns
+    -------
+    list of FileResult
+        In the order the files completed.
+    """
+    from gprwarn.store import resolve_db_path
+
+    files = expand_paths(paths)
+    settings = settings or WarningSettings()
+    results: list[FileResult] = []
+
+    def done(result: FileResult) -> None:
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+
+    db_path = str(resolve_db_path(db))
+    if jobs <= 1 or len(files) <= 1:
+        with open_store(db_path) as store:
+            for path in files:
+                done(ingest_file(store, path, replace=replace, settings=settings))
+        return results
+
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # Create the store (and run migrations) once, before the workers race to.
+    open_store(db_path).close()
+    # forkserver: workers start from a clean interpreter, never from a copy of a
+    # parent that may hold HDF5 state or an SQLite connection.
+    context = multiprocessing.get_context("forkserver")
+    with ProcessPoolExecutor(
+        max_workers=jobs,
+        mp_context=context,
+        initializer=_worker_init,
+        initargs=(db_path, replace, settings.to_dict()),
+    ) as pool:
+        futures = [pool.submit(_worker_ingest, path) for path in files]
+        for future in as_completed(futures):
+            done(future.result())
+    return results

@@ -1,0 +1,229 @@
+"""The store interface: what ingest, status, history and report need from a database.
+
+The rest of gprwarn talks only to :class:`Store`, so a server database can take
+the embedded SQLite store's place (:mod:`gprwarn.store.sqlite`) without
+touching ingest or the commands. Records are plain dataclasses of numbers,
+strings and numpy arrays; times are integer nanoseconds since 1970 (UTC), the
+same instants as ``Survey.times``.
+
+This module imports only the standard library and numpy: ``gprwarn status``
+goes through it on every cron run.
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Iterator, Sequence
+from contextlib import AbstractContextManager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+
+@dataclass(frozen=True, eq=False)
+class SiteRecord:
+    """A monitored site: its reference epoch, its region of interest and its warning settings.
+
+    Attributes
+    ----------
+    site_id
+        The site, as in the survey files' ``site_id``.
+    reference_ns
+        The reference epoch's instant (ns since 1970, UTC).
+    region_ids
+        Block ids of the region of interest, chosen once on the reference epoch,
+        nearest the opening centre first.
+    reference
+        The reference state the warning rules compare against (longest H1 bar,
+        H1 count, noise band...), as plain JSON-able data
+        (see :meth:`gprwarn.rules.Reference.to_dict`).
+    settings
+        The warning settings, as plain JSON-able data
+        (see :meth:`gprwarn.rules.WarningSettings.to_dict`).
+    """
+
+    site_id: str
+    reference_ns: int
+    region_ids: npt.NDArray[np.int64]
+    reference: dict[str, Any]
+    settings: dict[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class EpochRecord:
+    """One stored survey epoch of one site.
+
+    ``region_positions`` holds the region's blocks in ``SiteRecord.region_ids``
+    order, NaN where a block was not detected, so features and warnings can be
+    recomputed without the survey file.
+    """
+
+    site_id: str
+    time_ns: int
+    digest: str
+    source: str
+    file_hash: str
+    event: int | None
+    sigma: float | None
+    region_positions: npt.NDArray[np.float64]
+    n_missing: int
+    diagrams: list[npt.NDArray[np.float64]]
+    features: dict[str, float]
+    truth: dict[str, float] = field(default_factory=dict)
+    level: int = 3
+    findings: list[dict[str, Any]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class EpochSummary:
+    """The light part of an epoch record: what status and the rule engine read."""
+
+    site_id: str
+    time_ns: int
+    event: int | None
+    sigma: float | None
+    n_missing: int
+    n_region: int
+    features: dict[str, float]
+    level: int
+    findings: list[dict[str, Any]]
+    source: str
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """The warning level of one epoch and the findings that raised it, as stored."""
+
+    time_ns: int
+    level: int
+    findings: list[dict[str, Any]]
+
+
+class StoreError(RuntimeError):
+    """The store cannot be opened or used (wrong schema version, unwritable path...)."""
+
+
+class Store(ABC):
+    """Where gprwarn keeps its sites and epochs.
+
+    Every write happens inside :meth:`transaction`, which must take the write
+    lock at its start (so concurrent writers queue rather than fail) and must
+    commit everything or nothing.
+    """
+
+    @abstractmethod
+    def transaction(self) -> AbstractContextManager[None]:
+        """A write transaction: all writes inside it are stored whole or not at all."""
+
+    @abstractmethod
+    def site_ids(self) -> list[str]:
+        """Every site in the store, sorted."""
+
+    @abstractmethod
+    def get_site(self, site_id: str) -> SiteRecord | None:
+        """The site, or None when it is not in the store."""
+
+    @abstractmethod
+    def put_site(self, site: SiteRecord) -> None:
+        """Create a site (inside a transaction); an existing site is an error."""
+
+    @abstractmethod
+    def epoch_digests(self, site_id: str, times_ns: Sequence[int]) -> dict[int, tuple[str, str]]:
+        """For those of ``times_ns`` already stored: time -> (digest, source)."""
+
+    @abstractmethod
+    def put_epochs(self, records: Sequence[EpochRecord], *, replace: bool = False) -> None:
+        """Store epochs (inside a transaction); ``replace`` overwrites stored ones."""
+
+    @abstractmethod
+    def summaries(
+        self,
+        site_id: str,
+        *,
+        since_ns: int | None = None,
+        lookback: int = 0,
+    ) -> list[EpochSummary]:
+        """A site's epochs in time order, light part only.
+
+        With ``since_ns``: the epochs at or after it, preceded by the ``lookback``
+        epochs just before it (what a rule looking back needs).
+        """
+
+    @abstractmethod
+    def epochs(self, site_id: str) -> list[EpochRecord]:
+        """A site's epochs in time order, in full (positions and diagrams)."""
+
+    @abstractmethod
+    def set_assessments(self, site_id: str, assessments: Sequence[Assessment]) -> None:
+        """Store the warning level of epochs (inside a transaction)."""
+
+    @abstractmethod
+    def file_known(self, file_hash: str) -> bool:
+        """True when a file with this content hash was ingested whole."""
+
+    @abstractmethod
+    def record_file(self, file_hash: str, path: str, site_id: str, n_epochs: int) -> None:
+        """Remember an ingested file by content hash (inside a transaction)."""
+
+    @abstractmethod
+    def latest(self, site_ids: Sequence[str] | None = None) -> list[EpochSummary]:
+        """The latest epoch of each site (all sites when None), sorted by site."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the connection."""
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def iter_sites(self) -> Iterator[SiteRecord]:
+        for site_id in self.site_ids():
+            site = self.get_site(site_id)
+            if site is not None:
+                yield site
+
+
+def default_db_path() -> Path:
+    """Where the store lives when neither ``--db`` nor ``GPRWARN_DB`` is given.
+
+    ``$XDG_DATA_HOME/gprwarn/gprwarn.sqlite``, falling back to
+    ``~/.local/share/gprwarn/gprwarn.sqlite`` (the XDG base directory default).
+    """
+    data_home = os.environ.get("XDG_DATA_HOME")
+    # XDG: a relative path is invalid and must be ignored.
+    base = Path(data_home) if data_home and os.path.isabs(data_home) else None
+    if base is None:
+        base = Path.home() / ".local" / "share"
+    return base / "gprwarn" / "gprwarn.sqlite"
+
+
+def resolve_db_path(db: str | os.PathLike[str] | None = None) -> Path:
+    """``db`` if given, else ``$GPRWARN_DB``, else :func:`default_db_path`."""
+    if db:
+        return Path(db)
+    env = os.environ.get("GPRWARN_DB")
+    if env:
+        return Path(env)
+    return default_db_path()
+
+
+def open_store(db: str | os.PathLike[str] | None = None, *, create: bool = True) -> Store:
+    """Open the store at ``db`` (resolved by :func:`resolve_db_path`).
+
+    Parameters
+    ----------
+    create
+        Create the file (and its directory) when missing. Read-only commands
+        pass False, so that ``status`` on a fresh machine does not leave an
+        empty database behind.
+    """
+    from gprwarn.store.sqlite import SQLiteStore
+
+    return SQLiteStore(resolve_db_path(db), create=create)

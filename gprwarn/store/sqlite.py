@@ -1,0 +1,393 @@
+"""The embedded store: one SQLite file, safe for several processes at once.
+
+Why these settings:
+
+- WAL journal: readers (``gprwarn status`` from cron) never block the writer
+  and the writer never blocks them.
+- Every write transaction starts with ``BEGIN IMMEDIATE``: it takes the write
+  lock first, so a second writer waits in the busy handler (``busy_timeout``)
+  instead of failing with "database is locked" when a deferred
+  read-then-write transaction tries to upgrade its lock.
+- ``synchronous = NORMAL``: in WAL mode a crash of the process (even SIGKILL)
+  or of the OS cannot corrupt the file; a power cut may lose the last
+  committed transactions, which the next ``ingest`` of the same files puts
+  back (ingest is idempotent).
+- The schema has a version table and a list of migrations; a store written by
+  a newer gprwarn is refused rather than misread.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time as _time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gprwarn.store.base import (
+    Assessment,
+    EpochRecord,
+    EpochSummary,
+    SiteRecord,
+    Store,
+    StoreError,
+)
+
+#: Seconds a writer waits for another writer's lock before giving up.
+BUSY_TIMEOUT_S = 120.0
+
+#: migrations[i] takes the schema from version i to version i + 1.
+MIGRATIONS: tuple[str, ...] = (
+    """
+    CREATE TABLE sites (
+        site_id      TEXT PRIMARY KEY,
+        reference_ns INTEGER NOT NULL,
+        region_ids   BLOB NOT NULL,     -- int64 little-endian, nearest the centre first
+        reference    TEXT NOT NULL,     -- JSON: gprwarn.rules.Reference
+        settings     TEXT NOT NULL,     -- JSON: gprwarn.rules.WarningSettings
+        created_at   REAL NOT NULL
+    );
+    CREATE TABLE epochs (
+        site_id     TEXT NOT NULL REFERENCES sites(site_id),
+        time_ns     INTEGER NOT NULL,
+        digest      TEXT NOT NULL,      -- Survey.epoch_digest: equal exactly when content is
+        source      TEXT NOT NULL,      -- the file it came from
+        file_hash   TEXT NOT NULL,      -- sha256 of that file's bytes
+        event       INTEGER,
+        sigma       REAL,               -- position uncertainty of the epoch (m)
+        dims        INTEGER NOT NULL,
+        n_region    INTEGER NOT NULL,
+        n_missing   INTEGER NOT NULL,
+        positions   BLOB NOT NULL,      -- float64 (n_region, dims), region order, NaN = missing
+        h0          BLOB NOT NULL,      -- float64 (k, 2) birth, death (inf allowed)
+        h1          BLOB NOT NULL,
+        features    TEXT NOT NULL,      -- JSON: gprwarn.topology.features
+        truth       TEXT NOT NULL,      -- JSON: truth_* scalars of synthetic files
+        level       INTEGER NOT NULL,   -- 0 OK, 1 WARNING, 2 CRITICAL, 3 UNKNOWN
+        findings    TEXT NOT NULL,      -- JSON: the findings that raised the level
+        ingested_at REAL NOT NULL,
+        PRIMARY KEY (site_id, time_ns)
+    ) WITHOUT ROWID;
+    CREATE TABLE files (
+        file_hash   TEXT PRIMARY KEY,
+        path        TEXT NOT NULL,
+        site_id     TEXT NOT NULL,
+        n_epochs    INTEGER NOT NULL,
+        ingested_at REAL NOT NULL
+    );
+    """,
+)
+SCHEMA_VERSION = len(MIGRATIONS)
+
+_SUMMARY_COLUMNS = (
+    "site_id, time_ns, event, sigma, n_missing, n_region, features, level, findings, source"
+)
+
+
+def _floats(blob: bytes, columns: int) -> npt.NDArray[np.float64]:
+    return np.frombuffer(blob, dtype="<f8").reshape(-1, columns).copy()
+
+
+def _blob(values: npt.ArrayLike) -> bytes:
+    return np.ascontiguousarray(values, dtype="<f8").tobytes()
+
+
+def _json(value: Any) -> str:
+    # allow_nan: features may be NaN by definition (no qualifying bar); Python's
+    # json round-trips NaN and Infinity, which is all this store needs.
+    return json.dumps(value, separators=(",", ":"), allow_nan=True)
+
+
+class SQLiteStore(Store):
+    """The SQLite store at ``path``.
+
+    Parameters
+    ----------
+    path
+        The database file.
+    create
+        Create the file and its directory when missing. When False and the
+        file does not exist, the store is empty and read-only (an in-memory
+        database), so read commands never leave a file behind.
+    busy_timeout
+        Seconds to wait for another process's write lock.
+    """
+
+    def __init__(
+        self, path: str | Path, *, create: bool = True, busy_timeout: float = BUSY_TIMEOUT_S
+    ):
+        self.path = Path(path)
+        self._in_transaction = False
+        if not self.path.exists() and not create:
+            target = ":memory:"
+        else:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StoreError(
+                    f"{self.path}: cannot create the store's directory: {exc}"
+                ) from None
+            target = str(self.path)
+        try:
+            # isolation_level=None: no implicit BEGIN; every write opens its own
+            # BEGIN IMMEDIATE in transaction().
+            self._conn = sqlite3.connect(target, timeout=busy_timeout, isolation_level=None)
+            self._conn.execute(f"PRAGMA busy_timeout = {int(busy_timeout * 1000)}")
+            self._conn.execute("PRAGMA journal_mode = WAL")
+            self._conn.execute("PRAGMA synchronous = NORMAL")
+            self._conn.execute("PRAGMA foreign_keys = ON")
+            self._migrate()
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{self.path}: not a usable gprwarn store: {exc}") from None
+
+    # ------------------------------------------------------------ schema
+
+    def schema_version(self) -> int:
+        row = self._conn.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
+        ).fetchone()
+        if row is None:
+            return 0
+        return int(self._conn.execute("SELECT version FROM schema_version").fetchone()[0])
+
+    def _migrate(self) -> None:
+        # Cheap check first: an up-to-date store takes no write lock at all.
+        if self.schema_version() == SCHEMA_VERSION:
+            return
+        with self.transaction():
+            version = self.schema_version()  # again, under the lock: another process may have
+            if version > SCHEMA_VERSION:
+                raise StoreError(
+                    f"{self.path}: schema version {version} is newer than this gprwarn "
+                    f"understands ({SCHEMA_VERSION}); upgrade gprwarn"
+                )
+            if version == 0:
+                self._conn.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+                self._conn.execute("INSERT INTO schema_version VALUES (0)")
+            for step in range(version, SCHEMA_VERSION):
+                for statement in MIGRATIONS[step].split(";"):
+                    if statement.strip():
+                        self._conn.execute(statement)
+                self._conn.execute("UPDATE schema_version SET version = ?", (step + 1,))
+
+    # ------------------------------------------------------------ transactions
+
+    @contextmanager
+    def transaction(self) -> Iterator[None]:
+        if self._in_transaction:
+            raise StoreError("transactions do not nest")
+        self._conn.execute("BEGIN IMMEDIATE")
+        self._in_transaction = True
+        try:
+            yield
+        except BaseException:
+            self._conn.execute("ROLLBACK")
+            raise
+        else:
+            self._conn.execute("COMMIT")
+        finally:
+            self._in_transaction = False
+
+    def _require_transaction(self) -> None:
+        if not self._in_transaction:
+            raise StoreError("writes must happen inside store.transaction()")
+
+    # ------------------------------------------------------------ sites
+
+    def site_ids(self) -> list[str]:
+        rows = self._conn.execute("SELECT site_id FROM sites ORDER BY site_id").fetchall()
+        return [r[0] for r in rows]
+
+    def get_site(self, site_id: str) -> SiteRecord | None:
+        row = self._conn.execute(
+            "SELECT site_id, reference_ns, region_ids, reference, settings FROM sites "
+            "WHERE site_id = ?",
+            (site_id,),
+        ).fetchone()
+        if row is None:
+            return None
+        return SiteRecord(
+            site_id=row[0],
+            reference_ns=int(row[1]),
+            region_ids=np.frombuffer(row[2], dtype="<i8").astype(np.int64),
+            reference=json.loads(row[3]),
+            settings=json.loads(row[4]),
+        )
+
+    def put_site(self, site: SiteRecord) -> None:
+        self._require_transaction()
+        self._conn.execute(
+            "INSERT INTO sites VALUES (?, ?, ?, ?, ?, ?)",
+            (
+                site.site_id,
+                int(site.reference_ns),
+                np.ascontiguousarray(site.region_ids, dtype="<i8").tobytes(),
+                _json(site.reference),
+                _json(site.settings),
+                _time.time(),
+            ),
+        )
+
+    # ------------------------------------------------------------ epochs
+
+    def epoch_digests(self, site_id: str, times_ns: Sequence[int]) -> dict[int, tuple[str, str]]:
+        out: dict[int, tuple[str, str]] = {}
+        for t in times_ns:
+            row = self._conn.execute(
+                "SELECT digest, source FROM epochs WHERE site_id = ? AND time_ns = ?",
+                (site_id, int(t)),
+            ).fetchone()
+            if row is not None:
+                out[int(t)] = (row[0], row[1])
+        return out
+
+    def put_epochs(self, records: Sequence[EpochRecord], *, replace: bool = False) -> None:
+        self._require_transaction()
+        now = _time.time()
+        for r in records:
+            if replace:
+                # The file an old version came from no longer describes the store:
+                # forget its hash, so ingesting it again is not skipped as unchanged.
+                self._conn.execute(
+                    "DELETE FROM files WHERE file_hash IN (SELECT file_hash FROM epochs "
+                    "WHERE site_id = ? AND time_ns = ?)",
+                    (r.site_id, int(r.time_ns)),
+                )
+            positions = np.asarray(r.region_positions, dtype=np.float64)
+            h0, h1 = (np.asarray(d, dtype=np.float64).reshape(-1, 2) for d in r.diagrams[:2])
+            self._conn.execute(
+                f"INSERT {'OR REPLACE ' if replace else ''}INTO epochs VALUES "
+                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    r.site_id,
+                    int(r.time_ns),
+                    r.digest,
+                    r.source,
+                    r.file_hash,
+                    None if r.event is None else int(r.event),
+                    None if r.sigma is None else float(r.sigma),
+                    int(positions.shape[1]),
+                    int(positions.shape[0]),
+                    int(r.n_missing),
+                    _blob(positions),
+                    _blob(h0),
+                    _blob(h1),
+                    _json({k: float(v) for k, v in r.features.items()}),
+                    _json({k: float(v) for k, v in r.truth.items()}),
+                    int(r.level),
+                    _json(r.findings),
+                    now,
+                ),
+            )
+
+    @staticmethod
+    def _summary(row: Sequence[Any]) -> EpochSummary:
+        return EpochSummary(
+            site_id=row[0],
+            time_ns=int(row[1]),
+            event=row[2],
+            sigma=row[3],
+            n_missing=int(row[4]),
+            n_region=int(row[5]),
+            features=json.loads(row[6]),
+            level=int(row[7]),
+            findings=json.loads(row[8]),
+            source=row[9],
+        )
+
+    def summaries(
+        self, site_id: str, *, since_ns: int | None = None, lookback: int = 0
+    ) -> list[EpochSummary]:
+        if since_ns is None:
+            rows = self._conn.execute(
+                f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? ORDER BY time_ns",
+                (site_id,),
+            ).fetchall()
+            return [self._summary(r) for r in rows]
+        before = self._conn.execute(
+            f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? AND time_ns < ? "
+            "ORDER BY time_ns DESC LIMIT ?",
+            (site_id, int(since_ns), int(lookback)),
+        ).fetchall()
+        after = self._conn.execute(
+            f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? AND time_ns >= ? "
+            "ORDER BY time_ns",
+            (site_id, int(since_ns)),
+        ).fetchall()
+        return [self._summary(r) for r in [*reversed(before), *after]]
+
+    def epochs(self, site_id: str) -> list[EpochRecord]:
+        rows = self._conn.execute(
+            "SELECT site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_missing, "
+            "positions, h0, h1, features, truth, level, findings FROM epochs "
+            "WHERE site_id = ? ORDER BY time_ns",
+            (site_id,),
+        ).fetchall()
+        return [
+            EpochRecord(
+                site_id=r[0],
+                time_ns=int(r[1]),
+                digest=r[2],
+                source=r[3],
+                file_hash=r[4],
+                event=r[5],
+                sigma=r[6],
+                region_positions=_floats(r[9], int(r[7])),
+                n_missing=int(r[8]),
+                diagrams=[_floats(r[10], 2), _floats(r[11], 2)],
+                features=json.loads(r[12]),
+                truth=json.loads(r[13]),
+                level=int(r[14]),
+                findings=json.loads(r[15]),
+            )
+            for r in rows
+        ]
+
+    def set_assessments(self, site_id: str, assessments: Sequence[Assessment]) -> None:
+        self._require_transaction()
+        self._conn.executemany(
+            "UPDATE epochs SET level = ?, findings = ? WHERE site_id = ? AND time_ns = ?",
+            [(int(a.level), _json(a.findings), site_id, int(a.time_ns)) for a in assessments],
+        )
+
+    # ------------------------------------------------------------ files
+
+    def file_known(self, file_hash: str) -> bool:
+        row = self._conn.execute("SELECT 1 FROM files WHERE file_hash = ?", (file_hash,))
+        return row.fetchone() is not None
+
+    def record_file(self, file_hash: str, path: str, site_id: str, n_epochs: int) -> None:
+        self._require_transaction()
+        self._conn.execute(
+            "INSERT OR REPLACE INTO files VALUES (?, ?, ?, ?, ?)",
+            (file_hash, path, site_id, int(n_epochs), _time.time()),
+        )
+
+    # ------------------------------------------------------------ status
+
+    def latest(self, site_ids: Sequence[str] | None = None) -> list[EpochSummary]:
+        # One indexed lookup per site (the primary key is (site_id, time_ns)),
+        # so status stays fast however long the history grows.
+        query = (
+            f"SELECT {_SUMMARY_COLUMNS} FROM epochs e WHERE site_id = ? "
+            "ORDER BY time_ns DESC LIMIT 1"
+        )
+        wanted = self.site_ids() if site_ids is None else list(site_ids)
+        out = []
+        for site_id in wanted:
+            row = self._conn.execute(query, (site_id,)).fetchone()
+            if row is not None:
+                out.append(self._summary(row))
+        return out
+
+    def integrity_check(self) -> str:
+        """SQLite's own ``PRAGMA integrity_check`` answer ("ok" when sound)."""
+        return str(self._conn.execute("PRAGMA integrity_check").fetchone()[0])
+
+    def close(self) -> None:
+        self._conn.close()
