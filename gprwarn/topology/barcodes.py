@@ -240,19 +240,35 @@ def _longest_rng_edge(
     lengths: npt.NDArray[np.float64],
 ) -> float:
     """Scan candidate edges from the longest down; the first with an empty open lune wins."""
-    for edge in np.argsort(lengths)[::-1]:
-        u, v, r = i[edge], j[edge], lengths[edge]
-        near = np.asarray(tree.query_ball_point(points[u], r), dtype=np.intp)
-        near = near[(near != u) & (near != v)]
-        du = np.linalg.norm(points[near] - points[u], axis=1)
-        dv = np.linalg.norm(points[near] - points[v], axis=1)
-        if not np.any((du < r) & (dv < r)):
-            return float(r)
+    order = np.argsort(lengths)[::-1]
+    chunk = 256
+    for first in range(0, len(order), chunk):
+        edges = order[first : first + chunk]
+        u, v, r = i[edges], j[edges], lengths[edges]
+        # The lune lies inside the disk of radius r*sqrt(3)/2 about the edge's midpoint.
+        near = tree.query_ball_point((points[u] + points[v]) / 2, r * 0.8660254037844387)
+        counts = np.fromiter((len(c) for c in near), dtype=np.intp, count=len(near))
+        owner = np.repeat(np.arange(len(edges)), counts)
+        w = np.fromiter((x for c in near for x in c), dtype=np.intp, count=int(counts.sum()))
+        du = np.linalg.norm(points[w] - points[u[owner]], axis=1)
+        dv = np.linalg.norm(points[w] - points[v[owner]], axis=1)
+        blocked = np.zeros(len(edges), dtype=bool)
+        blocked[owner[(du < r[owner]) & (dv < r[owner])]] = True
+        if not blocked.all():
+            return float(r[~blocked].max())
     return 0.0
 
 
 def _hole_guess(graph: _Graph, t: float) -> float:
-    """Largest diameter of a closed region of Delaunay triangles with an edge longer than ``t``."""
+    """An upper bound on the death of every hole that the Delaunay triangles show at scale ``t``.
+
+    A hole is a region of Delaunay triangles joined across edges longer than
+    ``t`` and closed off by edges of at most ``t`` (a region open to the outside
+    through a long hull edge is a concavity). Its boundary cycle lies in the
+    Rips complex at ``t`` and is filled at the smallest scale that admits a
+    triangulated disk on the cycle's blocks: the min-max triangulation of the
+    boundary polygon (:func:`_minmax_triangulation`).
+    """
     tri = graph.delaunay
     assert tri is not None
     pts = graph.points
@@ -273,16 +289,101 @@ def _hole_guess(graph: _Graph, t: float) -> float:
     rows = np.repeat(np.arange(big.size), 3)[crossing.ravel()]
     cols = index[nb[crossing]]
     adjacency = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(big.size, big.size))
-    _, label = connected_components(adjacency, directed=False)
-    # A region open to the outside through a long hull edge is a concavity, not a hole.
-    open_region = np.unique(label[(long_edge[big] & (nb < 0)).any(axis=1)])
+    n_regions, label = connected_components(adjacency, directed=False)
+    closed = np.ones(n_regions, dtype=bool)
+    closed[label[(long_edge[big] & (nb < 0)).any(axis=1)]] = False
+    # Cheap per-region upper bound (bounding-box diagonal of its triangles' blocks),
+    # so that only regions that could beat the best bound so far are triangulated.
+    corners = pts[simplices[big]]
+    low = np.full((n_regions, pts.shape[1]), np.inf)
+    high = np.full((n_regions, pts.shape[1]), -np.inf)
+    np.minimum.at(low, label, corners.min(axis=1))
+    np.maximum.at(high, label, corners.max(axis=1))
+    bound = np.linalg.norm(high - low, axis=1)
+    order = np.argsort(bound)[::-1]
+    members = np.argsort(label, kind="stable")
+    starts = np.searchsorted(label[members], np.arange(n_regions + 1))
     best = 0.0
-    for region in np.setdiff1d(np.unique(label), open_region):
-        vertices = pts[np.unique(simplices[big[label == region]])]
-        if len(vertices) > 64:
-            vertices = vertices[ConvexHull(vertices).vertices]
-        best = max(best, float(pdist(vertices).max()))
+    for region in order:
+        if bound[region] <= best:
+            break
+        if not closed[region]:
+            continue
+        region_triangles = big[members[starts[region] : starts[region + 1]]]
+        best = max(best, _region_bound(graph, region_triangles, index, label, region))
     return best
+
+
+def _region_bound(
+    graph: _Graph,
+    region_triangles: npt.NDArray[np.intp],
+    index: npt.NDArray[np.intp],
+    label: npt.NDArray[np.intp],
+    region: int,
+) -> float:
+    """The largest min-max triangulation value over the boundary cycles of one region."""
+    tri = graph.delaunay
+    assert tri is not None
+    pts = graph.points
+    simplices = tri.simplices[region_triangles]
+    neighbors = tri.neighbors[region_triangles]
+    # Orient every triangle counter-clockwise so boundary edges chain head to tail.
+    p = pts[simplices]
+    area = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (
+        p[:, 2, 0] - p[:, 0, 0]
+    )
+    flip = area < 0
+    simplices = simplices.copy()
+    neighbors = neighbors.copy()
+    simplices[flip, 1], simplices[flip, 2] = simplices[flip, 2], simplices[flip, 1].copy()
+    neighbors[flip, 1], neighbors[flip, 2] = neighbors[flip, 2], neighbors[flip, 1].copy()
+    inside = np.zeros(neighbors.shape, dtype=bool)
+    known = neighbors >= 0
+    inside[known] = (index[neighbors[known]] >= 0) & (
+        label[np.maximum(index[neighbors[known]], 0)] == region
+    )
+    tail, head = [], []
+    for k in range(3):  # edge opposite vertex k runs from vertex k+1 to vertex k+2
+        outer = ~inside[:, k]
+        tail.append(simplices[outer, (k + 1) % 3])
+        head.append(simplices[outer, (k + 2) % 3])
+    tails, heads = np.concatenate(tail), np.concatenate(head)
+    fallback = float(pdist(pts[np.unique(np.concatenate([tails, heads]))]).max())
+    if len(np.unique(tails)) != len(tails) or len(tails) > 400:
+        return fallback  # a pinched or very long boundary: the cone bound (its diameter)
+    successor = dict(zip(tails.tolist(), heads.tolist(), strict=True))
+    best = 0.0
+    while successor:
+        start, cycle = next(iter(successor)), []
+        vertex = start
+        while vertex in successor:
+            cycle.append(vertex)
+            vertex = successor.pop(vertex)
+        if vertex != start:
+            return fallback
+        best = max(best, _minmax_triangulation(pts[cycle]))
+    return best
+
+
+def _minmax_triangulation(polygon: npt.NDArray[np.float64]) -> float:
+    """Smallest possible longest edge of a triangulated disk bounded by a closed polygon.
+
+    Chords may cross (the disk is abstract, a chain of Rips triangles), so this
+    is the classic polygon-triangulation recursion with max in place of sum:
+    ``f(i, j) = max(|v_i v_j|, min_m max(f(i, m), f(m, j)))``.
+    """
+    k = len(polygon)
+    if k < 3:
+        return 0.0
+    dist = np.linalg.norm(polygon[:, None, :] - polygon[None, :, :], axis=2)
+    f = np.zeros((k, k))
+    for gap in range(2, k):
+        i = np.arange(k - gap)
+        j = i + gap
+        m = i[:, None] + np.arange(1, gap)[None, :]
+        inner = np.maximum(f[i[:, None], m], f[m, j[:, None]]).min(axis=1)
+        f[i, j] = np.maximum(dist[i, j], inner)
+    return float(f[0, k - 1])
 
 
 def _h1(graph: _Graph) -> npt.NDArray[np.float64]:
