@@ -1,0 +1,219 @@
+"""The SQLite store: schema and migrations, round trips, transactions, locking, location."""
+
+from __future__ import annotations
+
+import sqlite3
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from gprwarn.store import (
+    Assessment,
+    EpochRecord,
+    SiteRecord,
+    StoreError,
+    default_db_path,
+    open_store,
+    resolve_db_path,
+)
+from gprwarn.store.sqlite import SCHEMA_VERSION, SQLiteStore
+
+
+def _site(site_id: str = "s1") -> SiteRecord:
+    return SiteRecord(
+        site_id=site_id,
+        reference_ns=1_000,
+        region_ids=np.array([7, 3, 11], dtype=np.int64),
+        reference={"time_ns": 1_000, "h1_longest_length": 21.8, "band": None},
+        settings={"band_z": 4.0},
+    )
+
+
+def _epoch(site_id: str = "s1", t: int = 1_000, positions=None, **kw) -> EpochRecord:
+    positions = (
+        np.array([[0.0, 1.0], [np.nan, np.nan], [2.5, -1e6]]) if positions is None else positions
+    )
+    defaults = dict(
+        site_id=site_id,
+        time_ns=t,
+        digest=f"d{t}",
+        source="f.nc",
+        file_hash="h",
+        event=0,
+        sigma=0.02,
+        region_positions=positions,
+        n_missing=1,
+        diagrams=[np.array([[0.0, 1.5], [0.0, np.inf]]), np.array([[5.0, 26.8]])],
+        features={"h1_longest_length": 21.8, "h1_count": 1.0, "h1_min_birth_long": np.nan},
+        truth={"truth_crown_displacement": 0.2},
+    )
+    defaults.update(kw)
+    return EpochRecord(**defaults)
+
+
+@pytest.fixture
+def store(tmp_path):
+    with SQLiteStore(tmp_path / "s.sqlite") as s:
+        yield s
+
+
+def test_new_store_has_current_schema_and_wal(tmp_path):
+    with SQLiteStore(tmp_path / "a" / "b.sqlite") as s:
+        assert s.schema_version() == SCHEMA_VERSION
+        assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    raw = sqlite3.connect(tmp_path / "a" / "b.sqlite")
+    tables = {r[0] for r in raw.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    assert {"schema_version", "sites", "epochs", "files"} <= tables
+
+
+def test_newer_schema_is_refused(tmp_path):
+    path = tmp_path / "s.sqlite"
+    SQLiteStore(path).close()
+    raw = sqlite3.connect(path)
+    raw.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION + 1,))
+    raw.commit()
+    raw.close()
+    with pytest.raises(StoreError, match="newer"):
+        SQLiteStore(path)
+
+
+def test_not_a_database_is_a_store_error(tmp_path):
+    path = tmp_path / "junk.sqlite"
+    path.write_bytes(b"this is not sqlite" * 100)
+    with pytest.raises(StoreError, match=r"junk\.sqlite"):
+        SQLiteStore(path)
+
+
+def test_site_and_epoch_round_trip(store):
+    site, epoch = _site(), _epoch()
+    with store.transaction():
+        store.put_site(site)
+        store.put_epochs([epoch])
+    got = store.get_site("s1")
+    assert got.reference == site.reference and got.settings == site.settings
+    np.testing.assert_array_equal(got.region_ids, site.region_ids)
+    (back,) = store.epochs("s1")
+    np.testing.assert_array_equal(back.region_positions, epoch.region_positions)
+    for a, b in zip(back.diagrams, epoch.diagrams, strict=True):
+        np.testing.assert_array_equal(a, b)  # inf deaths survive
+    assert np.isnan(back.features["h1_min_birth_long"])
+    assert back.truth == epoch.truth and back.event == 0 and back.sigma == 0.02
+    assert store.site_ids() == ["s1"] and store.get_site("nope") is None
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    arrays(
+        np.float64,
+        st.tuples(st.integers(1, 50), st.sampled_from([2, 3])),
+        elements=st.floats(allow_nan=True, allow_infinity=False, width=64),
+    )
+)
+def test_positions_round_trip_bit_exact(tmp_path_factory, positions):
+    with SQLiteStore(tmp_path_factory.mktemp("h") / "s.sqlite") as s:
+        with s.transaction():
+            s.put_site(_site())
+            s.put_epochs([_epoch(positions=positions)])
+        (back,) = s.epochs("s1")
+    assert back.region_positions.shape == positions.shape
+    np.testing.assert_array_equal(back.region_positions, positions)
+
+
+def test_failed_transaction_stores_nothing(store):
+    with pytest.raises(RuntimeError), store.transaction():
+        store.put_site(_site())
+        store.put_epochs([_epoch()])
+        raise RuntimeError("boom")
+    assert store.site_ids() == [] and store.epochs("s1") == []
+
+
+def test_writes_outside_a_transaction_are_refused(store):
+    with pytest.raises(StoreError, match="transaction"):
+        store.put_site(_site())
+
+
+def test_duplicate_epoch_needs_replace(store):
+    with store.transaction():
+        store.put_site(_site())
+        store.put_epochs([_epoch()])
+        store.record_file("h", "f.nc", "s1", 1)
+    with pytest.raises(sqlite3.IntegrityError), store.transaction():
+        store.put_epochs([_epoch(digest="other")])
+    with store.transaction():
+        store.put_epochs([_epoch(digest="other", file_hash="h2")], replace=True)
+    assert store.epoch_digests("s1", [1_000, 2_000]) == {1_000: ("other", "f.nc")}
+    # The replaced epoch's file no longer describes the store: no longer "known".
+    assert not store.file_known("h")
+
+
+def test_summaries_since_with_lookback_match_brute_force(store):
+    times = [50, 10, 40, 20, 30, 60]
+    with store.transaction():
+        store.put_site(_site())
+        store.put_epochs([_epoch(t=t, digest=str(t)) for t in times])
+    every = [s.time_ns for s in store.summaries("s1")]
+    assert every == sorted(times)
+    for since in (0, 10, 25, 30, 61):
+        for lookback in (0, 1, 2, 10):
+            got = [s.time_ns for s in store.summaries("s1", since_ns=since, lookback=lookback)]
+            before = [t for t in sorted(times) if t < since][-lookback:] if lookback else []
+            assert got == before + [t for t in sorted(times) if t >= since]
+
+
+def test_assessments_and_latest(store):
+    with store.transaction():
+        for name in ("b", "a"):
+            store.put_site(_site(name))
+            store.put_epochs([_epoch(name, t) for t in (5, 9, 7)])
+        store.set_assessments("a", [Assessment(9, 2, [{"rule": "r", "reason": "why"}])])
+    latest = store.latest()
+    assert [(s.site_id, s.time_ns) for s in latest] == [("a", 9), ("b", 9)]
+    assert latest[0].level == 2 and latest[0].findings == [{"rule": "r", "reason": "why"}]
+    assert store.latest(["b", "missing"])[0].site_id == "b"
+
+
+def test_begin_immediate_takes_the_write_lock_at_begin(tmp_path):
+    path = tmp_path / "s.sqlite"
+    first = SQLiteStore(path)
+    second = SQLiteStore(path, busy_timeout=0.2)
+    with first.transaction():
+        started = time.perf_counter()
+        # A deferred BEGIN would succeed here and fail only at its first write.
+        with pytest.raises(sqlite3.OperationalError, match="locked"), second.transaction():
+            pass
+        assert time.perf_counter() - started >= 0.15  # it waited in the busy handler
+        assert second.site_ids() == []  # WAL: readers are not blocked by the writer
+    with second.transaction():
+        second.put_site(_site())
+    first.close()
+    second.close()
+
+
+def test_read_only_open_of_a_missing_store_creates_nothing(tmp_path):
+    path = tmp_path / "none" / "s.sqlite"
+    with open_store(path, create=False) as s:
+        assert s.site_ids() == [] and s.latest() == []
+    assert not path.exists() and not path.parent.exists()
+
+
+def test_default_location_follows_xdg(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    assert default_db_path() == tmp_path / "xdg" / "gprwarn" / "gprwarn.sqlite"
+    monkeypatch.setenv("XDG_DATA_HOME", "relative/is/ignored")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert default_db_path() == tmp_path / "home" / ".local/share/gprwarn/gprwarn.sqlite"
+    monkeypatch.delenv("XDG_DATA_HOME")
+    assert default_db_path() == tmp_path / "home" / ".local/share/gprwarn/gprwarn.sqlite"
+
+
+def test_db_resolution_order(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    monkeypatch.delenv("GPRWARN_DB", raising=False)
+    assert resolve_db_path(None) == default_db_path()
+    monkeypatch.setenv("GPRWARN_DB", str(tmp_path / "env.sqlite"))
+    assert resolve_db_path(None) == tmp_path / "env.sqlite"
+    assert resolve_db_path(tmp_path / "arg.sqlite") == tmp_path / "arg.sqlite"
