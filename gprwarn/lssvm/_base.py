@@ -333,7 +333,8 @@ class LSSVMBase:
         self._check_params()
         n, d = X.shape
         self.x_mean_, self.x_scale_ = standardization(X, self.standardize)
-        Xs = (X - self.x_mean_) / self.x_scale_
+        # C order, so that a model loaded from a file (always C order) sums in the same order.
+        Xs = np.ascontiguousarray((X - self.x_mean_) / self.x_scale_)
         self.sigma_ = float(self.sigma) if self.sigma is not None else default_sigma(d)
         if self.n_components is None or self.n_components >= n:
             K = self._kernel(Xs, Xs)
