@@ -125,6 +125,8 @@ class NoiseBand:
 
     Estimated at ``sigma``; ``drop_low``/``drop_high`` bound the relative drop
     of the longest H1 bar, ``count_high`` the number of H1 bars.
+    ``drop_mean`` is the perturbed samples' mean drop (a bias of adding noise to
+    noise, recorded, not used).
     """
 
     sigma: float
@@ -146,10 +148,7 @@ class NoiseBand:
         if sigma is None or self.sigma <= 0:
             return self.drop_low, self.drop_high
         ratio = sigma / self.sigma
-        return (
-            self.drop_mean + (self.drop_low - self.drop_mean) * ratio,
-            self.drop_mean + (self.drop_high - self.drop_mean) * ratio,
-        )
+        return self.drop_low * ratio, self.drop_high * ratio
 
 
 @dataclass(frozen=True)
@@ -461,9 +460,14 @@ def estimate_noise_band(
     Each sample adds independent Gaussian noise of standard deviation
     ``sqrt(2) * sigma`` to every coordinate of the (measured) reference cloud:
     the difference between two independent measurements of the same rock, each
-    of uncertainty ``sigma``, has that spread. The band is mean +- ``band_z``
-    standard deviations of the relative drop of the longest H1 bar, widened to
-    the extreme samples if they fall outside.
+    of uncertainty ``sigma``, has that spread, so the samples' spread is the
+    spread of a later epoch's drop *including* the unknown error of the
+    reference itself. The band is ``0 +- band_z`` standard deviations of the
+    samples' relative drop. It is centred on 0, not on the samples' mean: the
+    longest bar's death is a minimum over near-equal edge lengths, so adding
+    noise on top of an already noisy cloud shortens it on average (the mean is
+    kept as ``drop_mean`` for information), while two epochs measured with the
+    same noise have no such offset between them on average.
 
     Parameters
     ----------
@@ -494,8 +498,8 @@ def estimate_noise_band(
         sigma=float(sigma),
         drop_mean=mean,
         drop_std=std,
-        drop_low=min(mean - band_z * std, float(drops.min())),
-        drop_high=max(mean + band_z * std, float(drops.max())),
+        drop_low=-band_z * std,
+        drop_high=band_z * std,
         count_mean=count_mean,
         count_std=count_std,
         count_high=max(count_mean + band_z * count_std, float(counts.max())),
