@@ -1,0 +1,251 @@
+"""Forecasting a site's topological features a few epochs ahead with LS-SVM regression.
+
+Design
+------
+Each feature is forecast on its own: a site has a few dozen epochs at most
+(the study trains on 16), far too few to learn couplings between fourteen
+features, and the features differ in scale and dynamics.
+
+For one feature ``y_0, ..., y_{T-1}`` with changes ``d_t = y_t - y_{t-1}``,
+the model predicts the next change from the recent past,
+
+    d_{t+1} = f(d_t, ..., d_{t-lags+1} [, y_t]),
+
+with ``f`` an LS-SVM regressor (:class:`gprwarn.lssvm.LSSVMRegressorCV`).
+Predicting *changes* rather than levels matters for extrapolation: a
+degrading site leaves the range of levels it was trained on, and an RBF model
+far from its data returns its bias, which here is the mean change, that is, a
+drift, not a jump back to the training mean. Candidate models are the RBF and
+the linear kernel, each with and without the current level as an input, each
+over a grid of ``(gamma, sigma)``; per feature the candidate with the smallest
+closed-form leave-one-out error is kept (no refits, no look at the future).
+The linear kernel on the changes alone contains both naive trends: a large
+``gamma`` with ``d_{t+1} = d_t`` is linear extrapolation, a small one the
+mean drift.
+
+A multi-step forecast is recursive: each predicted change is appended to the
+context and feeds the next step.
+
+Prediction intervals take the leave-one-out residuals of the chosen model as
+the one-step errors of a change, treat the errors of successive steps as
+independent, so that the level's error after ``h`` steps has standard
+deviation ``s sqrt(h)`` with ``s`` the leave-one-out RMSE, and return
+``prediction +- z s sqrt(h)`` with ``z`` the normal quantile of ``coverage``.
+With a dozen training samples this is an approximation, not a guarantee.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from sklearn.base import BaseEstimator
+from sklearn.utils.validation import check_is_fitted
+
+from gprwarn.lssvm import LSSVMRegressorCV
+from gprwarn.lssvm.cv import DEFAULT_GAMMAS
+
+FloatArray = npt.NDArray[np.float64]
+
+__all__ = ["FeatureForecaster", "min_epochs"]
+
+
+def min_epochs(lags: int) -> int:
+    """The fewest epochs a forecaster with ``lags`` lagged changes can be fitted on.
+
+    ``lags + 1`` epochs give the first input, and three training samples
+    (input plus next change) are the least a leave-one-out choice can use.
+    """
+    return lags + 4
+
+
+def _inputs(levels: FloatArray, lags: int, use_level: bool) -> FloatArray:
+    """Model inputs at every epoch ``t >= lags`` of one series, shape ``(T - lags, p)``."""
+    changes = np.diff(levels)
+    rows = [changes[lags - 1 - k : len(changes) - k] for k in range(lags)]
+    if use_level:
+        rows.append(levels[lags:])
+    return np.column_stack(rows)
+
+
+class FeatureForecaster(BaseEstimator):
+    """Forecast every feature of a site's history with a per-feature LS-SVM on changes.
+
+    Parameters
+    ----------
+    lags : int, default=2
+        Number of past changes the model sees.
+    gammas : sequence of float, default=DEFAULT_GAMMAS
+        Regularisation grid of every candidate.
+    sigmas : sequence of float or None, default=None
+        RBF widths (standardised units); None: the LS-SVM default grid.
+    kernels : sequence of {"rbf", "linear"}, default=("rbf", "linear")
+        Kernels of the candidates.
+    use_level : {"auto", True, False}, default="auto"
+        Whether the current level is an input; "auto" tries both.
+    coverage : float, default=0.9
+        Nominal coverage of the prediction intervals, in (0, 1).
+
+    Attributes
+    ----------
+    n_features_in_ : int
+    history_ : ndarray of shape (n_epochs, n_features)
+        The training history (the default context of :meth:`predict`).
+    models_ : list of LSSVMRegressorCV
+        The chosen model of each feature.
+    kernels_ : list of str
+        Its kernel.
+    use_level_ : ndarray of bool, shape (n_features,)
+        Whether it takes the level as an input.
+    loo_rmse_ : ndarray of shape (n_features,)
+        Leave-one-out RMSE of its one-step change, in feature units.
+    """
+
+    def __init__(
+        self,
+        lags: int = 2,
+        gammas: Sequence[float] = DEFAULT_GAMMAS,
+        sigmas: Sequence[float] | None = None,
+        kernels: Sequence[str] = ("rbf", "linear"),
+        use_level: bool | str = "auto",
+        coverage: float = 0.9,
+    ) -> None:
+        self.lags = lags
+        self.gammas = gammas
+        self.sigmas = sigmas
+        self.kernels = kernels
+        self.use_level = use_level
+        self.coverage = coverage
+
+    def _check_history(self, history: npt.ArrayLike, what: str) -> FloatArray:
+        values = np.asarray(history, dtype=np.float64)
+        if values.ndim != 2:
+            raise ValueError(f"{what} must have shape (n_epochs, n_features), got {values.shape}")
+        bad = np.argwhere(~np.isfinite(values))
+        if bad.size:
+            epoch, feature = bad[0]
+            raise ValueError(
+                f"{what} must be finite: feature {feature} is {values[epoch, feature]} at "
+                f"epoch {epoch} ({len(bad)} non-finite value(s) in all); "
+                "leave such a feature out of the forecast"
+            )
+        return values
+
+    def fit(self, history: npt.ArrayLike, y: None = None) -> FeatureForecaster:
+        """Fit one change model per feature.
+
+        Parameters
+        ----------
+        history : array-like of shape (n_epochs, n_features)
+            Feature values per epoch, epochs in time order, all finite.
+        y : ignored
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        ValueError
+            With fewer than ``min_epochs(lags)`` epochs (6 for ``lags=2``), a
+            non-finite value, or bad parameters.
+        """
+        if not isinstance(self.lags, int | np.integer) or self.lags < 1:
+            raise ValueError(f"lags must be an integer >= 1, got {self.lags!r}")
+        if not 0 < self.coverage < 1:
+            raise ValueError(f"coverage must be in (0, 1), got {self.coverage!r}")
+        if self.use_level not in ("auto", True, False):
+            raise ValueError(f"use_level must be 'auto', True or False, got {self.use_level!r}")
+        kernels = tuple(self.kernels)
+        if not kernels or not set(kernels) <= {"rbf", "linear"}:
+            raise ValueError(
+                f"kernels must be a non-empty subset of ('rbf', 'linear'), got {kernels}"
+            )
+        values = self._check_history(history, "history")
+        n_epochs, n_features = values.shape
+        need = min_epochs(self.lags)
+        if n_epochs < need:
+            raise ValueError(
+                f"FeatureForecaster with lags={self.lags} needs at least {need} epochs, "
+                f"got {n_epochs}: too few epochs to learn from"
+            )
+        levels_options = (False, True) if self.use_level == "auto" else (bool(self.use_level),)
+        self.models_: list[LSSVMRegressorCV] = []
+        self.kernels_: list[str] = []
+        use_level = np.zeros(n_features, dtype=bool)
+        rmse = np.zeros(n_features)
+        for j in range(n_features):
+            best: tuple[float, LSSVMRegressorCV, str, bool] | None = None
+            for kernel in kernels:
+                for with_level in levels_options:
+                    # sample t: inputs at epoch t, target the change to epoch t + 1
+                    X = _inputs(values[:, j], self.lags, with_level)[:-1]
+                    target = np.diff(values[:, j])[self.lags :]
+                    model = LSSVMRegressorCV(gammas=self.gammas, sigmas=self.sigmas, kernel=kernel)
+                    model.fit(X, target)
+                    # ties (a constant feature scores 0 everywhere) keep the first candidate
+                    if best is None or model.best_score_ < best[0]:
+                        best = (model.best_score_, model, kernel, with_level)
+            assert best is not None
+            self.models_.append(best[1])
+            self.kernels_.append(best[2])
+            use_level[j] = best[3]
+            rmse[j] = np.sqrt(best[0])
+        self.use_level_ = use_level
+        self.loo_rmse_ = rmse
+        self.history_ = values
+        self.n_features_in_ = n_features
+        return self
+
+    def predict(
+        self,
+        steps: int,
+        *,
+        context: npt.ArrayLike | None = None,
+        return_interval: bool = False,
+    ) -> FloatArray | tuple[FloatArray, FloatArray, FloatArray]:
+        """Forecast the next ``steps`` epochs after the end of ``context``.
+
+        Parameters
+        ----------
+        steps : int
+            How many epochs ahead, >= 1.
+        context : array-like of shape (n_epochs, n_features), optional
+            The observed history to forecast from, with at least ``lags + 1``
+            epochs; default the training history. Passing a longer history
+            than the training one gives rolling forecasts from a fixed model.
+        return_interval : bool, default=False
+            Also return the lower and upper prediction bounds.
+
+        Returns
+        -------
+        prediction : ndarray of shape (steps, n_features)
+        lower, upper : ndarray of shape (steps, n_features)
+            Only with ``return_interval``.
+        """
+        from scipy.stats import norm
+
+        check_is_fitted(self, "models_")
+        if not isinstance(steps, int | np.integer) or steps < 1:
+            raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+        values = self.history_ if context is None else self._check_history(context, "context")
+        if values.shape[1] != self.n_features_in_:
+            raise ValueError(
+                f"context has {values.shape[1]} features, the forecaster was fitted on "
+                f"{self.n_features_in_}"
+            )
+        if len(values) < self.lags + 1:
+            raise ValueError(f"context needs at least lags + 1 = {self.lags + 1} epochs")
+        out = np.empty((steps, self.n_features_in_))
+        for j, model in enumerate(self.models_):
+            series = list(values[-(self.lags + 1) :, j])
+            for h in range(steps):
+                x = _inputs(np.asarray(series[-(self.lags + 1) :]), self.lags, self.use_level_[j])
+                series.append(series[-1] + float(model.predict(x)[0]))
+                out[h, j] = series[-1]
+        if not return_interval:
+            return out
+        z = norm.ppf(0.5 + self.coverage / 2)
+        half = z * np.sqrt(np.arange(1, steps + 1))[:, None] * self.loo_rmse_[None, :]
+        return out, out - half, out + half
