@@ -178,6 +178,8 @@ def new_site(survey: Any, settings: WarningSettings) -> SiteRecord:
         sigma=sigma,
         n_region=len(region_ids),
         band=band,
+        long_threshold=float(reference_features["long_threshold"]),
+        filter_value=float(reference_features["filter_value"]),
     )
     return SiteRecord(
         site_id=survey.site_id,
@@ -211,7 +213,12 @@ def _epoch_record(
     positions = survey.positions[index]
     cloud, n_missing = region_cloud(positions, survey.block_ids, site.region_ids)
     diagrams = barcodes(cloud, maxdim=1) if len(cloud) else [np.empty((0, 2))] * 2
-    feats = features(diagrams) if len(cloud) else {}
+    reference = site.reference
+    thresholds = {
+        "long_threshold": reference.get("long_threshold"),
+        "filter_value": reference.get("filter_value"),
+    }
+    feats = features(diagrams, **thresholds) if len(cloud) else {}
     truth = {}
     for name, values in survey.truth.items():
         values = np.asarray(values)

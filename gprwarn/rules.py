@@ -161,6 +161,9 @@ class Reference:
     sigma: float | None
     n_region: int
     band: NoiseBand | None
+    #: Thresholds of features 9-12, fixed on the reference so epochs are comparable.
+    long_threshold: float | None = None
+    filter_value: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -175,6 +178,8 @@ class Reference:
             sigma=None if data.get("sigma") is None else float(data["sigma"]),
             n_region=int(data["n_region"]),
             band=None if band is None else NoiseBand(**band),
+            long_threshold=data.get("long_threshold"),
+            filter_value=data.get("filter_value"),
         )
 
 

@@ -1,0 +1,266 @@
+"""Ingest: region, barcodes, features, warnings, idempotence, conflicts, order, broken files."""
+
+from __future__ import annotations
+
+import shutil
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+from monitor_sites import site_survey
+
+from gprwarn.ingest import (
+    REJECTED,
+    STORED,
+    UNCHANGED,
+    expand_paths,
+    ingest_file,
+    ingest_paths,
+    reevaluate,
+)
+from gprwarn.rules import Level, WarningSettings
+from gprwarn.store import open_store
+from gprwarn.survey import Survey, validate_survey, write_survey
+
+DATA = Path(__file__).parent / "data"
+#: A convergence that starts quiet and then closes the opening by up to 1.2 m.
+CLOSING = (0.0, 0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
+#: Fewer perturbations than the default keep the tests fast; the band's
+#: estimator itself is tested in test_rules.
+FAST = WarningSettings(noise_samples=24)
+
+
+def _levels(store, site_id="site-a"):
+    return [Level(s.level) for s in store.summaries(site_id)]
+
+
+def _dump(db: Path) -> list[str]:
+    with sqlite3.connect(db) as conn:
+        return [line for line in conn.iterdump() if "ingested_at" not in line] + [
+            repr(row) for row in conn.execute("SELECT * FROM epochs ORDER BY site_id, time_ns")
+        ]
+
+
+def _split(survey: Survey, parts: list[slice]) -> list[Survey]:
+    out = []
+    for part in parts:
+        out.append(
+            Survey(
+                site_id=survey.site_id,
+                times=survey.times[part],
+                block_ids=survey.block_ids,
+                positions=survey.positions[part],
+                position_sigma=survey.position_sigma,
+                events=survey.events[part],
+                opening=survey.opening,
+                truth={k: v[part] for k, v in survey.truth.items()},
+            )
+        )
+    return out
+
+
+@pytest.fixture
+def closing_file(tmp_path):
+    return write_survey(site_survey(convergence=CLOSING), tmp_path / "closing.nc")
+
+
+def test_one_file_region_features_and_levels(tmp_path, closing_file):
+    from gprwarn.topology import barcodes, features
+
+    with open_store(tmp_path / "db.sqlite") as store:
+        result = ingest_file(store, closing_file, settings=FAST)
+        assert (result.status, result.stored, result.site_id) == (STORED, len(CLOSING), "site-a")
+        site = store.get_site("site-a")
+        survey = site_survey(convergence=CLOSING)
+        # The region: the 42 blocks nearest the opening centre on the reference, by brute force.
+        distance = np.linalg.norm(survey.positions[0] - survey.opening.center, axis=1)
+        nearest = set(survey.block_ids[np.argsort(distance)[:42]].tolist())
+        assert set(site.region_ids.tolist()) == nearest and len(site.region_ids) == 42
+        records = store.epochs("site-a")
+        assert [r.event for r in records] == list(range(len(CLOSING)))
+        # Stored enough to recompute the features without the file.
+        for r in records:
+            cloud = r.region_positions[np.isfinite(r.region_positions).all(axis=1)]
+            again = features(
+                barcodes(cloud),
+                long_threshold=site.reference["long_threshold"],
+                filter_value=site.reference["filter_value"],
+            )
+            assert again == pytest.approx(r.features, nan_ok=True)
+        levels = _levels(store)
+    assert levels[0] == Level.OK and levels[-1] == Level.CRITICAL
+    # The level never falls back while the opening keeps closing beyond the band.
+    first_warning = levels.index(Level.WARNING)
+    assert all(x in (Level.WARNING, Level.CRITICAL) for x in levels[first_warning:])
+    assert levels.index(Level.CRITICAL) > first_warning
+
+
+def test_same_file_is_unchanged_and_same_epochs_are_skipped(tmp_path, closing_file):
+    db = tmp_path / "db.sqlite"
+    with open_store(db) as store:
+        ingest_file(store, closing_file, settings=FAST)
+    before = _dump(db)
+    with open_store(db) as store:
+        again = ingest_file(store, closing_file, settings=FAST)
+        assert again.status == UNCHANGED
+        # The same epochs in a different file (other bytes: netCDF classic).
+        copy = write_survey(site_survey(convergence=CLOSING), tmp_path / "copy.nc", classic=True)
+        other = ingest_file(store, copy, settings=FAST)
+        assert (other.status, other.stored, other.skipped) == (STORED, 0, len(CLOSING))
+    after = _dump(db)
+    assert [x for x in after if "copy.nc" not in x] == before
+
+
+def test_conflicting_epoch_is_refused_unless_replace(tmp_path, closing_file):
+    db = tmp_path / "db.sqlite"
+    with open_store(db) as store:
+        ingest_file(store, closing_file, settings=FAST)
+    before = _dump(db)
+    changed = site_survey(convergence=CLOSING, seed=99)  # same epochs, other noise
+    path = write_survey(changed, tmp_path / "changed.nc")
+    with open_store(db) as store:
+        refused = ingest_file(store, path, settings=FAST)
+    assert refused.status == REJECTED
+    assert str(path) in refused.message and "x/y" in refused.message
+    assert "--replace" in refused.message and "closing.nc" in refused.message
+    assert _dump(db) == before
+    with open_store(db) as store:
+        replaced = ingest_file(store, path, replace=True, settings=FAST)
+        assert (replaced.status, replaced.replaced) == (STORED, len(CLOSING))
+        digests = store.epoch_digests("site-a", [r.time_ns for r in store.epochs("site-a")])
+        assert [d for d, _ in digests.values()] == [
+            changed.epoch_digest(i) for i in range(len(CLOSING))
+        ]
+        # The old file no longer describes the store, so it is not skipped as unchanged.
+        assert ingest_file(store, closing_file, settings=FAST).status == REJECTED
+
+
+def test_out_of_order_files_give_the_in_order_levels(tmp_path):
+    survey = site_survey(convergence=CLOSING)
+    whole = write_survey(survey, tmp_path / "whole.nc")
+    parts = _split(survey, [slice(0, 4), slice(8, 12), slice(4, 8)])
+    files = [write_survey(p, tmp_path / f"part{i}.nc") for i, p in enumerate(parts)]
+    with open_store(tmp_path / "a.sqlite") as a, open_store(tmp_path / "b.sqlite") as b:
+        ingest_file(a, whole, settings=FAST)
+        for f in files:
+            assert ingest_file(b, f, settings=FAST).status == STORED
+        assert [s.time_ns for s in b.summaries("site-a")] == sorted(
+            s.time_ns for s in a.summaries("site-a")
+        )
+        assert _levels(a) == _levels(b)
+        assert [s.findings for s in a.summaries("site-a")] == [
+            s.findings for s in b.summaries("site-a")
+        ]
+
+
+def test_reevaluate_from_the_store_alone_reproduces_the_levels(tmp_path, closing_file):
+    with open_store(tmp_path / "db.sqlite") as store:
+        ingest_file(store, closing_file, settings=FAST)
+        stored = [(s.level, s.findings) for s in store.summaries("site-a")]
+        with store.transaction():
+            store._conn.execute("UPDATE epochs SET level = 3, findings = '[]'")
+            assert reevaluate(store, store.get_site("site-a")) == len(CLOSING)
+        assert [(s.level, s.findings) for s in store.summaries("site-a")] == stored
+
+
+def test_broken_corpus_in_a_batch(tmp_path, closing_file):
+    broken = sorted((DATA / "broken").glob("*.nc"))
+    assert len(broken) >= 10
+    good = [closing_file, *sorted((DATA / "good").glob("*.nc"))]
+    db = tmp_path / "db.sqlite"
+    batch = [str(p) for pair in zip(good * 10, broken, strict=False) for p in pair]
+    results = {r.path: r for r in ingest_paths(db, batch, settings=FAST)}
+    for path in broken:
+        r = results[str(path)]
+        assert r.status == REJECTED
+        expected = validate_survey(path)
+        assert expected and r.message == "; ".join(str(v) for v in expected)
+    for path in good:
+        assert results[str(path)].status in (STORED, UNCHANGED)
+    with open_store(db) as store:
+        sources = {s.source for site in store.site_ids() for s in store.summaries(site)}
+    assert sources == {str(p) for p in good}
+    # And a broken file alone changes nothing in the store, byte for byte.
+    before = _dump(db)
+    for path in broken:
+        with open_store(db) as store:
+            assert ingest_file(store, path).status == REJECTED
+    assert _dump(db) == before
+
+
+def test_missing_blocks_make_unknown_not_a_warning(tmp_path):
+    survey = site_survey(convergence=(0.0, 0.0, 0.0), missing=0.0)
+    survey.positions[1, :, :] = np.nan
+    survey.positions[1, :5, :] = survey.positions[0, :5, :]  # a few detected, far from the region
+    path = write_survey(survey, tmp_path / "gappy.nc")
+    with open_store(tmp_path / "db.sqlite") as store:
+        assert ingest_file(store, path, settings=FAST).status == STORED
+        second = store.summaries("site-a")[1]
+    assert Level(second.level) == Level.UNKNOWN
+    assert second.findings[0]["rule"] == "coverage"
+
+
+def test_quiet_site_never_leaves_ok(tmp_path):
+    """Noise only for 50 epochs (our generator; test_quiet_sample_* uses the simulator's)."""
+    path = write_survey(site_survey(convergence=[0.0] * 50, seed=5), tmp_path / "quiet.nc")
+    with open_store(tmp_path / "db.sqlite") as store:
+        ingest_file(store, path)  # default settings: the band as shipped
+        assert set(_levels(store)) == {Level.OK}
+
+
+@pytest.mark.parametrize("offset", [(1e6, 2e6)])
+def test_huge_coordinate_offset_changes_nothing(tmp_path, offset):
+    near = write_survey(site_survey(convergence=CLOSING), tmp_path / "near.nc")
+    far = write_survey(site_survey(convergence=CLOSING, offset=offset), tmp_path / "far.nc")
+    with open_store(tmp_path / "a.sqlite") as a, open_store(tmp_path / "b.sqlite") as b:
+        ingest_file(a, near, settings=FAST)
+        ingest_file(b, far, settings=FAST)
+        la = [s.features["h1_longest_length"] for s in a.summaries("site-a")]
+        lb = [s.features["h1_longest_length"] for s in b.summaries("site-a")]
+        np.testing.assert_allclose(lb, la, rtol=1e-4)
+        assert _levels(a) == _levels(b)
+
+
+def test_three_d_and_classic_files_ingest(tmp_path):
+    db = tmp_path / "db.sqlite"
+    results = ingest_paths(db, [DATA / "good"], settings=FAST)
+    assert {r.status for r in results} == {STORED}, [r.line() for r in results]
+    with open_store(db) as store:
+        for site_id in store.site_ids():
+            positions = store.epochs(site_id)[0].region_positions
+            assert positions.shape[1] in (2, 3)
+
+
+def test_expand_paths_files_directories_globs(tmp_path):
+    (tmp_path / "d" / "sub").mkdir(parents=True)
+    for name in ("d/b.nc", "d/a.nc", "d/sub/c.nc", "d/notes.txt", "d/.hidden.nc"):
+        (tmp_path / name).write_bytes(b"")
+    got = expand_paths([tmp_path / "d", str(tmp_path / "d" / "*.nc"), tmp_path / "missing.nc"])
+    names = [str(Path(p).relative_to(tmp_path)) for p in got]
+    assert names == ["d/a.nc", "d/b.nc", "d/sub/c.nc", "missing.nc"]
+    assert expand_paths([str(tmp_path / "none*.nc")]) == [str(tmp_path / "none*.nc")]
+
+
+def test_missing_file_is_one_rejection(tmp_path):
+    results = ingest_paths(tmp_path / "db.sqlite", [tmp_path / "nope.nc"])
+    assert [r.status for r in results] == [REJECTED]
+    assert "nope.nc" in results[0].message and "does not exist" in results[0].message
+
+
+def test_two_jobs_store_what_one_job_stores(tmp_path):
+    files = []
+    for i in range(4):
+        survey = site_survey(site_id=f"s{i}", convergence=CLOSING[:6], seed=i)
+        files.append(write_survey(survey, tmp_path / f"s{i}.nc"))
+    shutil.copy(files[0], tmp_path / "dupe.nc")
+    files.append(tmp_path / "dupe.nc")
+    one = ingest_paths(tmp_path / "one.sqlite", files, settings=FAST)
+    two = ingest_paths(tmp_path / "two.sqlite", files, settings=FAST, jobs=2)
+    assert sorted(r.stored for r in one) == sorted(r.stored for r in two)
+    with open_store(tmp_path / "one.sqlite") as a, open_store(tmp_path / "two.sqlite") as b:
+        for site_id in a.site_ids():
+            sa, sb = a.summaries(site_id), b.summaries(site_id)
+            assert [(s.time_ns, s.level, s.features) for s in sa] == [
+                (s.time_ns, s.level, s.features) for s in sb
+            ]
