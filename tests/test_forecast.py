@@ -1,0 +1,129 @@
+"""FeatureForecaster: exact on trends it can represent, honest intervals, clear refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gprwarn.forecast import FeatureForecaster, min_epochs
+
+
+def test_linear_trends_and_constants_are_continued_exactly():
+    t = np.arange(16.0)
+    history = np.column_stack([3.0 + 2.0 * t, np.full(16, 42.0), 21.8 - 0.25 * t])
+    model = FeatureForecaster().fit(history)
+    pred, lower, upper = model.predict(5, return_interval=True)
+    future = np.arange(16.0, 21.0)
+    expected = np.column_stack([3.0 + 2.0 * future, np.full(5, 42.0), 21.8 - 0.25 * future])
+    np.testing.assert_allclose(pred, expected, rtol=1e-10, atol=1e-10)
+    # a noise-free trend has zero leave-one-out error, so a zero-width interval
+    np.testing.assert_allclose(upper - lower, 0.0, atol=1e-9)
+
+
+def test_learns_a_decaying_change_better_than_both_naive_baselines():
+    # d_{t+1} = 0.7 d_t: the change shrinks geometrically, so the level levels off
+    d = 2.0 * 0.7 ** np.arange(21)
+    levels = 10.0 + np.concatenate([[0.0], np.cumsum(d)])[:21]
+    history = levels[:, None]
+    model = FeatureForecaster().fit(history[:16])
+    pred = model.predict(5)[:, 0]
+    truth = levels[16:]
+    last = np.full(5, levels[15])
+    linear = levels[15] + np.arange(1, 6) * (levels[15] - levels[14])
+    err = np.abs(pred - truth).mean()
+    assert err < 0.1 * np.abs(last - truth).mean()
+    assert err < 0.1 * np.abs(linear - truth).mean()
+
+
+def test_rolling_context_uses_new_epochs_without_refitting():
+    t = np.arange(21.0)
+    history = (5.0 - 0.5 * t)[:, None]
+    model = FeatureForecaster().fit(history[:16])
+    for end in range(16, 21):
+        one = model.predict(1, context=history[:end])
+        np.testing.assert_allclose(one, history[end : end + 1], rtol=1e-10)
+    # context defaults to the training history
+    np.testing.assert_array_equal(model.predict(2), model.predict(2, context=history[:16]))
+
+
+def test_works_from_six_epochs_and_refuses_five():
+    history = np.column_stack([np.arange(6.0), np.arange(6.0) ** 2])
+    assert min_epochs(2) == 6
+    pred = FeatureForecaster().fit(history).predict(3)
+    assert pred.shape == (3, 2) and np.all(np.isfinite(pred))
+    with pytest.raises(ValueError, match="at least 6 epochs, got 5: too few epochs"):
+        FeatureForecaster().fit(history[:5])
+    with pytest.raises(ValueError, match="at least 7 epochs"):
+        FeatureForecaster(lags=3).fit(history)
+
+
+def test_non_finite_history_names_the_feature_and_epoch():
+    history = np.ones((10, 3))
+    history[4, 2] = np.nan
+    with pytest.raises(ValueError, match="feature 2 is nan at epoch 4"):
+        FeatureForecaster().fit(history)
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"lags": 0}, "lags must be"),
+        ({"coverage": 1.0}, "coverage must be"),
+        ({"use_level": "yes"}, "use_level must be"),
+        ({"kernels": ("poly",)}, "kernels must be"),
+    ],
+)
+def test_bad_parameters_are_named(params, message):
+    with pytest.raises(ValueError, match=message):
+        FeatureForecaster(**params).fit(np.ones((8, 1)))
+
+
+def test_bad_predict_arguments_are_named():
+    model = FeatureForecaster().fit(np.cumsum(np.ones((8, 2)), axis=0))
+    with pytest.raises(ValueError, match="steps must be"):
+        model.predict(0)
+    with pytest.raises(ValueError, match="context has 3 features"):
+        model.predict(1, context=np.ones((5, 3)))
+    with pytest.raises(ValueError, match="at least lags"):
+        model.predict(1, context=np.ones((2, 2)))
+
+
+def test_interval_coverage_on_random_walks():
+    """The 90 % one-step interval of a Gaussian random walk covers about 90 % of outcomes."""
+    hits = 0
+    trials = 60
+    for seed in range(trials):
+        rng = np.random.default_rng(seed)
+        walk = np.cumsum(rng.normal(0.3, 1.0, size=(41, 1)), axis=0)
+        model = FeatureForecaster(kernels=("linear",), use_level=False).fit(walk[:40])
+        _, lower, upper = model.predict(1, return_interval=True)
+        hits += bool(lower[0, 0] <= walk[40, 0] <= upper[0, 0])
+    # binomial(60, 0.9): 0.75..1.0 holds with probability > 0.999
+    assert 0.75 <= hits / trials <= 1.0
+
+
+def test_intervals_widen_with_the_horizon():
+    rng = np.random.default_rng(5)
+    walk = np.cumsum(rng.normal(size=(20, 2)), axis=0)
+    pred, lower, upper = FeatureForecaster().fit(walk).predict(4, return_interval=True)
+    width = upper - lower
+    assert np.all(lower <= pred) and np.all(pred <= upper)
+    np.testing.assert_allclose(width / width[0], np.sqrt(np.arange(1, 5))[:, None] * [1, 1])
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    scale=st.floats(1e-3, 1e3),
+    sign=st.sampled_from([-1.0, 1.0]),
+    offset=st.floats(-1e4, 1e4),
+    seed=st.integers(0, 1000),
+)
+def test_forecast_is_equivariant_to_affine_changes_of_units(scale, sign, offset, seed):
+    scale *= sign
+    rng = np.random.default_rng(seed)
+    history = np.cumsum(rng.normal(size=(12, 1)), axis=0) + np.sin(np.arange(12))[:, None]
+    base = FeatureForecaster().fit(history).predict(3)
+    moved = FeatureForecaster().fit(history * scale + offset).predict(3)
+    np.testing.assert_allclose((moved - offset) / scale, base, rtol=1e-6, atol=1e-6)
