@@ -177,6 +177,17 @@ def test_fixed_size_loo_equals_refits_of_the_primal_on_fixed_features(data):
     assert relative(model.loo_residuals_, expected) < 1e-7
 
 
+def test_skipping_loo_leaves_the_model_unchanged(data):
+    X, y = data
+    for n_components in (None, 20):
+        full = LSSVMRegressor(n_components=n_components, random_state=0).fit(X, y)
+        lean = LSSVMRegressor(n_components=n_components, random_state=0, compute_loo=False)
+        lean.fit(X, y)
+        assert not hasattr(lean, "loo_residuals_")
+        np.testing.assert_array_equal(lean.dual_coef_, full.dual_coef_)
+        np.testing.assert_array_equal(lean.predict(X), full.predict(X))
+
+
 # ---------------------------------------------------------------- selection
 
 
@@ -436,6 +447,7 @@ def test_predictions_do_not_depend_on_sample_order(seed):
         LSSVMClassifier(kernel="poly"),
         LSSVMRegressor(n_components=30, random_state=0),
         LSSVMClassifier(n_components=30, random_state=0),
+        LSSVMRegressor(compute_loo=False),
     ]
 )
 def test_sklearn_estimator_contract(estimator, check):

@@ -32,6 +32,7 @@ def fitted_models() -> list:
         LSSVMRegressor(gamma=30.0).fit(X, Y[:, 0]),
         LSSVMRegressor(kernel="poly", degree=2).fit(X, Y),
         LSSVMRegressor(n_components=15, random_state=4).fit(X, Y[:, 0]),
+        LSSVMRegressor(compute_loo=False).fit(X, Y),
         LSSVMClassifier().fit(X, Y[:, 0] > 0),
         LSSVMClassifier(kernel="linear").fit(X, labels3),
         LSSVMClassifier().fit(X, (Y[:, 1] > 0).astype(int) + 3),
@@ -52,7 +53,10 @@ def test_round_trip_predicts_identically(tmp_path, model):
             loaded.decision_function(X_NEW), model.decision_function(X_NEW)
         )
         np.testing.assert_array_equal(loaded.classes_, model.classes_)
-    np.testing.assert_array_equal(loaded.loo_residuals_, model.loo_residuals_)
+    if model.get_params().get("compute_loo", True):
+        np.testing.assert_array_equal(loaded.loo_residuals_, model.loo_residuals_)
+    else:
+        assert not hasattr(loaded, "loo_residuals_")
     # plain data: the file is JSON text, nothing else
     assert json.loads(path.read_text())["format"] == "gprwarn.lssvm"
 

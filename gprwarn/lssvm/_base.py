@@ -129,7 +129,7 @@ def cholesky_jittered(
         raise ValueError(f"{what} has non-finite entries: check the kernel and its parameters")
     n = H.shape[0]
     try:
-        return scipy.linalg.cho_factor(H, lower=True), 0.0
+        return scipy.linalg.cho_factor(H, lower=True, check_finite=False), 0.0
     except np.linalg.LinAlgError:
         pass
     scale = float(np.mean(np.abs(np.diag(H))))
@@ -281,6 +281,7 @@ class LSSVMBase:
         standardize: bool = True,
         n_components: int | None = None,
         random_state: int | None = None,
+        compute_loo: bool = True,
     ) -> None:
         self.gamma = gamma
         self.kernel = kernel
@@ -291,6 +292,7 @@ class LSSVMBase:
         self.standardize = standardize
         self.n_components = n_components
         self.random_state = random_state
+        self.compute_loo = compute_loo
 
     # -- parameters
 
@@ -338,10 +340,11 @@ class LSSVMBase:
         self.sigma_ = float(self.sigma) if self.sigma is not None else default_sigma(d)
         if self.n_components is None or self.n_components >= n:
             K = self._kernel(Xs, Xs)
-            H = K + np.eye(n) / self.gamma
+            H = K  # K is not needed again: add the ridge in place
+            H[np.diag_indices(n)] += 1.0 / self.gamma
             factor, self.jitter_ = cholesky_jittered(H)
             b, alpha, nu = solve_bordered(factor, Y)
-            self._loo = loo_residuals(factor, alpha, nu)
+            self._loo = loo_residuals(factor, alpha, nu) if self.compute_loo else None
             self.X_fit_ = Xs
         else:
             b, alpha = self._fit_nystroem(Xs, Y)
@@ -381,9 +384,11 @@ class LSSVMBase:
         factor, self.jitter_ = cholesky_jittered(M, what="Z'Z + I/gamma")
         W = scipy.linalg.cho_solve(factor, Zc.T @ (Y - y_mean))
         b = y_mean - z_mean @ W
-        # Exact leave-one-out of the primal ridge on these (fixed) features.
-        hat = 1.0 / n + np.einsum("ij,ij->i", scipy.linalg.cho_solve(factor, Zc.T).T, Zc)
-        self._loo = (Y - Z @ W - b) / (1.0 - hat)[:, None]
+        self._loo = None
+        if self.compute_loo:
+            # Exact leave-one-out of the primal ridge on these (fixed) features.
+            hat = 1.0 / n + np.einsum("ij,ij->i", scipy.linalg.cho_solve(factor, Zc.T).T, Zc)
+            self._loo = (Y - Z @ W - b) / (1.0 - hat)[:, None]
         self.X_fit_ = nys.components_
         return b, nys.normalization_.T @ W
 

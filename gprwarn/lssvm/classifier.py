@@ -31,7 +31,8 @@ class LSSVMClassifier(ClassifierMixin, LSSVMBase, BaseEstimator):
 
     Parameters
     ----------
-    gamma, kernel, sigma, degree, coef0, kernel_params, standardize, n_components, random_state
+    gamma, kernel, sigma, degree, coef0, kernel_params, standardize, n_components, random_state,
+    compute_loo
         As for :class:`~gprwarn.lssvm.LSSVMRegressor`.
 
     Attributes
@@ -43,7 +44,8 @@ class LSSVMClassifier(ClassifierMixin, LSSVMBase, BaseEstimator):
         As for the regressor.
     loo_residuals_ : ndarray of shape (n_samples,) or (n_samples, n_classes)
         Closed-form leave-one-out residuals of the +-1 coded targets; the
-        leave-one-out decision value is ``coded target - residual``.
+        leave-one-out decision value is ``coded target - residual``. Only
+        with ``compute_loo``.
     """
 
     def fit(self, X: npt.ArrayLike, y: npt.ArrayLike) -> LSSVMClassifier:
@@ -68,12 +70,11 @@ class LSSVMClassifier(ClassifierMixin, LSSVMBase, BaseEstimator):
                 f"got 1 class: {self.classes_[0]!r}"
             )
         self._fit_coded(X, code_targets(y, self.classes_))
-        if len(self.classes_) == 2:
-            self.dual_coef_ = self._alpha[:, 0]
-            self.intercept_ = float(self._b[0])
-            self.loo_residuals_ = self._loo[:, 0]
-        else:
-            self.dual_coef_, self.intercept_, self.loo_residuals_ = self._alpha, self._b, self._loo
+        binary = len(self.classes_) == 2
+        self.dual_coef_ = self._alpha[:, 0] if binary else self._alpha
+        self.intercept_ = float(self._b[0]) if binary else self._b
+        if self._loo is not None:
+            self.loo_residuals_ = self._loo[:, 0] if binary else self._loo
         del self._alpha, self._b, self._loo
         return self
 

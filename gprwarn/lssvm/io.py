@@ -246,8 +246,9 @@ def _restore(file: str, model: Any, fitted: Any) -> None:
     rule(x_mean.shape == (d,), "x_mean_", f"must have shape ({d},)")
     rule(x_scale.shape == (d,) and bool(np.all(x_scale > 0)), "x_scale_", f"must be ({d},), > 0")
     rule(float(sigma) > 0, "sigma_", "must be > 0")
-    loo = _array(file, fitted, "loo_residuals_", (dual.ndim,))
-    rule(loo.ndim == 1 or loo.shape[1] == outputs, "loo_residuals_", "must match dual_coef_")
+    if getattr(model, "compute_loo", True) or "loo_residuals_" in fitted:
+        loo = _array(file, fitted, "loo_residuals_", (dual.ndim,))
+        rule(loo.ndim == 1 or loo.shape[1] == outputs, "loo_residuals_", "must match dual_coef_")
     values: dict[str, Any] = {
         "n_features_in_": d,
         "X_fit_": X_fit,
@@ -256,9 +257,10 @@ def _restore(file: str, model: Any, fitted: Any) -> None:
         "x_mean_": x_mean,
         "x_scale_": x_scale,
         "sigma_": float(sigma),
-        "loo_residuals_": loo,
         "jitter_": float(_array(file, fitted, "jitter_", (0,))),
     }
+    if getattr(model, "compute_loo", True) or "loo_residuals_" in fitted:
+        values["loo_residuals_"] = loo
     if "feature_names_in_" in fitted:
         names = fitted["feature_names_in_"]
         rule(

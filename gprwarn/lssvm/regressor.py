@@ -50,6 +50,10 @@ class LSSVMRegressor(RegressorMixin, LSSVMBase, BaseEstimator):
         O(n^3). ``m >= n_samples`` falls back to the exact solution.
     random_state : int or None, default=None
         Seed of the Nystroem landmark choice.
+    compute_loo : bool, default=True
+        Compute ``loo_residuals_``. It costs another n^3/3 flops (the inverse
+        of the triangular factor), about as much as the fit itself: switch it
+        off when only the model is wanted.
 
     Attributes
     ----------
@@ -65,8 +69,9 @@ class LSSVMRegressor(RegressorMixin, LSSVMBase, BaseEstimator):
     sigma_ : float
         RBF width used.
     loo_residuals_ : ndarray of shape (n_samples,) or (n_samples, n_outputs)
-        Closed-form leave-one-out residuals ``y_i - f^(-i)(x_i)``; for the
-        fixed-size model, those of the primal problem with the landmarks fixed.
+        Closed-form leave-one-out residuals ``y_i - f^(-i)(x_i)``, with the
+        input standardisation held fixed; for the fixed-size model, those of
+        the primal problem with the landmarks fixed. Only with ``compute_loo``.
     jitter_ : float
         Diagonal jitter that the factorisation needed (0.0 normally).
     n_features_in_ : int
@@ -96,15 +101,12 @@ class LSSVMRegressor(RegressorMixin, LSSVMBase, BaseEstimator):
         self._fit_coded(X, (Y - self.y_mean_) / self.y_scale_)
         dual = self._alpha * self.y_scale_
         b = self._b * self.y_scale_ + self.y_mean_
-        loo = self._loo * self.y_scale_
-        if y.ndim == 1:
-            self.dual_coef_, self.intercept_, self.loo_residuals_ = (
-                dual[:, 0],
-                float(b[0]),
-                loo[:, 0],
-            )
-        else:
-            self.dual_coef_, self.intercept_, self.loo_residuals_ = dual, b, loo
+        one = y.ndim == 1
+        self.dual_coef_ = dual[:, 0] if one else dual
+        self.intercept_ = float(b[0]) if one else b
+        if self._loo is not None:
+            loo = self._loo * self.y_scale_
+            self.loo_residuals_ = loo[:, 0] if one else loo
         del self._alpha, self._b, self._loo
         return self
 
