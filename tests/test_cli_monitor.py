@@ -1,0 +1,273 @@
+"""The ingest/status/history/report commands: exit codes, output formats, concurrency, SIGKILL."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import re
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from monitor_sites import site_survey
+
+from gprwarn.cli import main
+from gprwarn.store import open_store
+from gprwarn.survey import validate_survey, write_survey
+from gprwarn.topology import FEATURE_NAMES
+
+DATA = Path(__file__).parent / "data"
+CLOSING = (0.0, 0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
+PERF_ITEM = re.compile(
+    r"^'(?:[^']|'')+'=-?[0-9.e+-]+(%|s|ms|us|B|KB|MB|TB|c)?(;-?[0-9.e+-]*){0,4}$"
+)
+
+
+def _run(*args: str, env: dict | None = None):
+    return CliRunner().invoke(main, list(args), env=env, catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def sites(tmp_path_factory):
+    """Three sites: quiet (OK), one step of closing (WARNING), closing on (CRITICAL)."""
+    root = tmp_path_factory.mktemp("sites")
+    files = {
+        "quiet": write_survey(site_survey(site_id="quiet", convergence=[0.0] * 6), root / "q.nc"),
+        "warn": write_survey(site_survey(site_id="warn", convergence=(0, 0, 0.3)), root / "w.nc"),
+        "crit": write_survey(site_survey(site_id="crit", convergence=CLOSING), root / "c.nc"),
+    }
+    db = root / "db.sqlite"
+    result = _run("ingest", "--db", str(db), str(root))
+    assert result.exit_code == 0, result.output
+    return db, files
+
+
+def test_ingest_lines_and_summary(tmp_path, sites):
+    _, files = sites
+    db = tmp_path / "db.sqlite"
+    result = _run("ingest", "--db", str(db), str(files["quiet"]))
+    assert result.exit_code == 0
+    assert result.stdout.splitlines()[0].startswith(f"stored {files['quiet']}: site quiet: 6")
+    again = _run("ingest", "--db", str(db), str(files["quiet"]))
+    assert again.exit_code == 0 and again.stdout.startswith("unchanged")
+    assert "1 files: 0 stored (0 new epochs), 1 unchanged, 0 rejected" in again.stdout
+
+
+def test_ingest_with_a_broken_file_exits_1_and_stores_the_rest(tmp_path, sites):
+    _, files = sites
+    db = tmp_path / "db.sqlite"
+    broken = DATA / "broken" / "duplicate_block_id.nc"
+    result = _run("ingest", "--db", str(db), str(broken), str(files["quiet"]))
+    assert result.exit_code == 1
+    rejected = [line for line in result.stderr.splitlines() if line.startswith("REJECTED")]
+    expected = "; ".join(str(v) for v in validate_survey(broken))
+    assert rejected == [f"REJECTED {expected}"]
+    assert str(broken) in expected and "block_id" in expected
+    with open_store(db) as store:
+        assert store.site_ids() == ["quiet"]
+
+
+def test_status_exit_codes_are_the_worst_shown(sites):
+    db, _ = sites
+    for args, code in [
+        (["quiet"], 0),
+        (["warn"], 1),
+        (["crit"], 2),
+        ([], 2),
+        (["quiet", "warn"], 1),
+        (["nowhere"], 3),
+        (["quiet", "nowhere"], 3),
+        (["warn", "nowhere"], 1),
+    ]:
+        result = _run("status", "--db", str(db), *args)
+        assert result.exit_code == code, (args, result.output)
+    lines = _run("status", "--db", str(db)).stdout.splitlines()
+    assert [line.split()[:2] for line in lines] == [
+        ["CRITICAL", "crit:"],
+        ["WARNING", "warn:"],
+        ["OK", "quiet:"],
+    ]
+    assert "h1_drop" in lines[0] and "noise band" in lines[1]
+    unknown = _run("status", "--db", str(db), "nowhere").stdout
+    assert unknown.strip() == "UNKNOWN nowhere: site 'nowhere' is not in the store"
+
+
+def test_status_json(sites):
+    db, _ = sites
+    rows = json.loads(_run("status", "--db", str(db), "--json").stdout)
+    by_site = {r["site_id"]: r for r in rows}
+    assert {k: r["level"] for k, r in by_site.items()} == {
+        "crit": "CRITICAL",
+        "quiet": "OK",
+        "warn": "WARNING",
+    }
+    crit = by_site["crit"]
+    ref, now = crit["reference_h1_longest_length"], crit["h1_longest_length"]
+    assert crit["relative_drop"] == pytest.approx((ref - now) / ref)
+    assert crit["relative_drop"] > crit["critical_drop"] > crit["noise_band_high"] > 0
+    assert crit["latest_epoch"] == "2026-01-12T00:00:00Z" and crit["event"] == 11
+    assert crit["findings"][0]["rule"] in ("h1_drop", "h1_trend")
+
+
+def test_status_perfdata_follows_the_plugin_format(sites):
+    db, _ = sites
+    out = _run("status", "--db", str(db), "--perfdata").stdout.splitlines()
+    text, perf = out[0].split(" | ")
+    assert text.startswith("CRITICAL crit:") and all("|" not in line for line in out[1:])
+    items = re.findall(r"'(?:[^']|'')+'=\S*", perf)
+    assert " ".join(items) == perf and len(items) == 3 * 4
+    assert all(PERF_ITEM.match(item) for item in items), items
+    assert any(item.startswith("'crit h1_drop'=") and "%;" in item for item in items)
+
+
+def test_status_of_an_empty_store_and_a_stale_site(tmp_path, sites):
+    empty = _run("status", "--db", str(tmp_path / "empty.sqlite"))
+    assert empty.exit_code == 3 and empty.stdout.startswith("UNKNOWN:")
+    assert "no site" in empty.stdout and not (tmp_path / "empty.sqlite").exists()
+    db, _ = sites
+    stale = _run("status", "--db", str(db), "--max-age", "2d", "quiet")
+    assert stale.exit_code == 3
+    assert "stale: latest survey is" in stale.stdout and "older than 2 d" in stale.stdout
+    young = _run("status", "--db", str(db), "--max-age", "100000d", "quiet")
+    assert young.exit_code == 0
+    bad = _run("status", "--db", str(db), "--max-age", "soon")
+    assert bad.exit_code == 2
+
+
+def test_history_csv_and_json(sites):
+    db, _ = sites
+    result = _run("history", "--db", str(db), "crit", "--csv")
+    rows = list(csv.DictReader(io.StringIO(result.stdout)))
+    assert len(rows) == len(CLOSING)
+    assert set(FEATURE_NAMES) <= set(rows[0])
+    with open_store(db) as store:
+        levels = [s.level for s in store.summaries("crit")]
+    names = ["OK", "WARNING", "CRITICAL", "UNKNOWN"]
+    assert [r["level"] for r in rows] == [names[x] for x in levels]
+    as_json = json.loads(_run("history", "--db", str(db), "crit", "--json").stdout)
+    assert [r["time"] for r in as_json] == [r["time"] for r in rows]
+    table = _run("history", "--db", str(db), "crit").stdout.splitlines()
+    assert len(table) == len(CLOSING) + 1
+    assert _run("history", "--db", str(db), "nowhere").exit_code == 1
+
+
+def test_report_command(tmp_path, sites):
+    db, _ = sites
+    result = _run("report", "--db", str(db), "crit", "-o", str(tmp_path / "r"))
+    assert result.exit_code == 0 and (tmp_path / "r" / "index.html").exists()
+    assert _run("report", "--db", str(db), "nowhere", "-o", str(tmp_path / "x")).exit_code == 1
+
+
+def test_default_store_location(tmp_path, sites):
+    _, files = sites
+    env = {"XDG_DATA_HOME": str(tmp_path / "xdg"), "GPRWARN_DB": None}
+    assert _run("ingest", str(files["quiet"]), env=env).exit_code == 0
+    assert (tmp_path / "xdg" / "gprwarn" / "gprwarn.sqlite").exists()
+    assert _run("status", env=env).exit_code == 0
+    env = {"GPRWARN_DB": str(tmp_path / "env.sqlite")}
+    assert _run("ingest", str(files["quiet"]), env=env).exit_code == 0
+    assert (tmp_path / "env.sqlite").exists()
+
+
+def _gprwarn(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "gprwarn", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
+
+
+def test_status_imports_no_heavy_library(sites):
+    db, _ = sites
+    out = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "gprwarn", "status", "--db", str(db)],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 2
+    imported = {line.split("|")[-1].strip().split(".")[0] for line in out.stderr.splitlines()}
+    assert "gprwarn" in imported
+    assert imported.isdisjoint({"scipy", "ripser", "xarray", "matplotlib", "netCDF4", "sklearn"})
+
+
+def test_four_processes_at_once_store_every_epoch_once(tmp_path):
+    own = []
+    for i in range(4):
+        survey = site_survey(site_id=f"p{i}", convergence=CLOSING[:5], seed=i)
+        own.append(write_survey(survey, tmp_path / f"own{i}.nc"))
+    shared = write_survey(site_survey(site_id="shared", convergence=CLOSING), tmp_path / "s.nc")
+    copies = [shutil.copy(shared, tmp_path / f"copy{i}.nc") for i in range(4)]
+    db = tmp_path / "db.sqlite"
+    procs = [
+        _gprwarn("ingest", "--db", str(db), str(copies[i]), str(own[i]), str(shared))
+        for i in range(4)
+    ]
+    outs = [p.communicate(timeout=120) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err
+        assert "locked" not in err
+    with sqlite3.connect(db) as conn:
+        rows = conn.execute("SELECT site_id, time_ns FROM epochs").fetchall()
+        assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    expected = {(f"p{i}", t) for i in range(4) for t in range(5)} | {
+        ("shared", t) for t in range(len(CLOSING))
+    }
+    assert len(rows) == len(set(rows)) == len(expected)
+    with open_store(db) as store:
+        assert sorted(store.site_ids()) == ["p0", "p1", "p2", "p3", "shared"]
+        assert all(len(r.region_positions) == 42 for r in store.epochs("shared"))
+
+
+def test_sigkill_mid_batch_leaves_a_sound_store_and_a_rerun_completes(tmp_path):
+    batch = tmp_path / "batch"
+    survey = site_survey(site_id="k", convergence=[0.0] * 3 + [0.05 * i for i in range(57)])
+    for i in range(survey.n_epochs):
+        part = site_survey(site_id="k", convergence=[0.0] * 3 + [0.05 * i for i in range(57)])
+        one = type(part)(
+            site_id="k",
+            times=part.times[i : i + 1],
+            block_ids=part.block_ids,
+            positions=part.positions[i : i + 1],
+            position_sigma=part.position_sigma,
+            events=part.events[i : i + 1],
+            opening=part.opening,
+        )
+        write_survey(one, batch / f"e{i:03d}.nc")
+    db = tmp_path / "db.sqlite"
+    proc = _gprwarn("ingest", "--db", str(db), str(batch))
+    deadline = time.monotonic() + 60
+    stored = 0
+    while time.monotonic() < deadline and stored < 5:
+        time.sleep(0.01)
+        if db.exists():
+            try:
+                with sqlite3.connect(db, timeout=5) as conn:
+                    stored = conn.execute("SELECT count(*) FROM epochs").fetchone()[0]
+            except sqlite3.OperationalError:
+                pass
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    with sqlite3.connect(db) as conn:
+        assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        partial = conn.execute("SELECT count(*) FROM epochs").fetchone()[0]
+    assert 5 <= partial < survey.n_epochs
+    rerun = _gprwarn("ingest", "--db", str(db), str(batch))
+    _, err = rerun.communicate(timeout=120)
+    assert rerun.returncode == 0, err
+    clean = tmp_path / "clean.sqlite"
+    assert _run("ingest", "--db", str(clean), str(batch)).exit_code == 0
+    with open_store(db) as a, open_store(clean) as b:
+        got = [(s.time_ns, s.level, s.features) for s in a.summaries("k")]
+        want = [(s.time_ns, s.level, s.features) for s in b.summaries("k")]
+    assert got == want and len(got) == survey.n_epochs
