@@ -79,6 +79,13 @@ def _iso(time_ns: int) -> str:
     show_default=True,
     help="CRITICAL when the drop exceeds this many noise bands, for a new site.",
 )
+@click.option(
+    "--count-margin",
+    type=click.FloatRange(min=0),
+    default=None,
+    help="WARNING when the H1 count exceeds its noise band by more than this, for a new site "
+    "(off by default).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="Print only rejections and the summary.")
 def ingest(
     paths: tuple[str, ...],
@@ -88,6 +95,7 @@ def ingest(
     region_size: int,
     band_z: float,
     critical_factor: float,
+    count_margin: float | None,
     quiet: bool,
 ) -> None:
     """Ingest survey files, directories (every *.nc below) and globs into the store.
@@ -104,7 +112,10 @@ def ingest(
     from gprwarn.store import StoreError
 
     settings = WarningSettings(
-        region_size=region_size, band_z=band_z, critical_factor=critical_factor
+        region_size=region_size,
+        band_z=band_z,
+        critical_factor=critical_factor,
+        count_margin=count_margin,
     )
     files = expand_paths(paths)
     counts = {"stored": 0, "unchanged": 0, "rejected": 0, "epochs": 0}
