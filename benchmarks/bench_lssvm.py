@@ -1,0 +1,176 @@
+"""LS-SVM against scikit-learn's KernelRidge and SVR, and LOO selection against GridSearchCV.
+
+Run::
+
+    python benchmarks/bench_lssvm.py            # n = 100, 1000, 5000, 20000 (fixed-size only)
+                                                # search: n = 100, 1000
+    python benchmarks/bench_lssvm.py --quick    # n = 100, 1000
+
+Data: Friedman #1 (10 inputs, 5 informative, noise sd 1), test set of 2000
+samples. Every model gets the same inputs (standardised on the training set)
+and the same hyperparameters where they correspond: RBF width sigma
+(``gamma_sklearn = 1 / (2 sigma^2)``), LS-SVM ``gamma`` = KernelRidge
+``1/alpha`` = SVR ``C``; SVR's epsilon is 0.1 * sd(y). KernelRidge has no bias,
+so it gets centred targets. Times are the best of several runs for small n.
+
+Table 1: fit and predict time, test RMSE, and the time ratios to KernelRidge.
+``lssvm`` computes the closed-form leave-one-out residuals as part of its fit,
+``lssvm-noloo`` does not (``compute_loo=False``), the model is the same.
+``fixed-m`` is the fixed-size LS-SVM on m Nystroem landmarks; ``vs exact`` is
+the relative RMS distance of its test predictions to the exact LS-SVM's
+(not available at n = 20000, where the exact fit is not run).
+
+Table 2: hyperparameter search over the same (gamma, sigma) grid: the
+closed-form leave-one-out selector ``LSSVMRegressorCV`` against
+``GridSearchCV(LSSVMRegressor(compute_loo=False), cv=5)``, time, chosen
+hyperparameters and test RMSE of the chosen model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+import warnings
+
+import numpy as np
+from sklearn.datasets import make_friedman1
+from sklearn.kernel_ridge import KernelRidge
+from sklearn.model_selection import GridSearchCV
+from sklearn.svm import SVR
+
+from gprwarn.lssvm import LSSVMRegressor, LSSVMRegressorCV
+
+GAMMA, SIGMA = 100.0, 3.0
+SEARCH_GAMMAS = tuple(float(g) for g in np.logspace(-1, 4, 11))
+SEARCH_SIGMAS = (1.0, 2.0, 3.0, 4.5, 7.0)
+
+
+def load() -> str:
+    return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
+def timed(fn, repeats: int) -> tuple[float, object]:
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def data(n: int, seed: int = 0):
+    X, y = make_friedman1(n_samples=n + 2000, n_features=10, noise=1.0, random_state=seed)
+    X_train, y_train, X_test, y_test = X[:n], y[:n], X[n:], y[n:]
+    mean, sd = X_train.mean(axis=0), X_train.std(axis=0)
+    return (X_train - mean) / sd, y_train, (X_test - mean) / sd, y_test
+
+
+def rmse(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+def fit_table(sizes: list[int], landmarks: int) -> None:
+    print(
+        f"Table 1: fit / predict (2000 test samples); gamma={GAMMA:g}, sigma={SIGMA:g}; {load()}"
+    )
+    head = f"{'n':>6} {'model':<14} {'fit s':>9} {'predict s':>10} {'test RMSE':>10}"
+    print(head + f" {'fit/KRR':>8} {'pred/KRR':>9} {'vs exact':>9}")
+    rbf = 0.5 / SIGMA**2
+    for n in sizes:
+        X, y, Xt, yt = data(n)
+        repeats = 5 if n <= 1000 else 1
+        exact = n <= 5000
+        models: list[tuple[str, object, bool]] = []
+        if exact:
+            y_mean = y.mean()
+            models += [
+                ("KernelRidge", KernelRidge(alpha=1 / GAMMA, kernel="rbf", gamma=rbf), True),
+                ("lssvm", LSSVMRegressor(gamma=GAMMA, sigma=SIGMA, standardize=False), False),
+                (
+                    "lssvm-noloo",
+                    LSSVMRegressor(gamma=GAMMA, sigma=SIGMA, standardize=False, compute_loo=False),
+                    False,
+                ),
+            ]
+        if exact:  # SVR's SMO at n = 20000 takes many minutes on this machine
+            models.append(("SVR", SVR(C=GAMMA, gamma=rbf, epsilon=0.1 * y.std()), False))
+        m = min(landmarks, n)
+        fixed = LSSVMRegressor(
+            gamma=GAMMA, sigma=SIGMA, standardize=False, n_components=m, random_state=0
+        )
+        models.append((f"fixed-{m}", fixed, False))
+        base_fit = base_pred = None
+        exact_pred = None
+        for name, model, centred in models:
+            target = y - y_mean if centred else y
+            t_fit, _ = timed(lambda m=model, X=X, t=target: m.fit(X, t), repeats)
+            t_pred, pred = timed(lambda m=model, Xt=Xt: m.predict(Xt), repeats)
+            pred = pred + y_mean if centred else pred
+            if name == "KernelRidge":
+                base_fit, base_pred = t_fit, t_pred
+            if name == "lssvm":
+                exact_pred = pred
+            ratio_fit = f"{t_fit / base_fit:8.2f}" if base_fit else f"{'-':>8}"
+            ratio_pred = f"{t_pred / base_pred:9.2f}" if base_pred else f"{'-':>9}"
+            gap = "-"
+            if name.startswith("fixed") and exact_pred is not None:
+                gap = f"{rmse(pred, exact_pred) / np.sqrt(np.mean(exact_pred**2)):.1e}"
+            print(
+                f"{n:>6} {name:<14} {t_fit:9.4f} {t_pred:10.4f} {rmse(pred, yt):10.4f}"
+                f" {ratio_fit} {ratio_pred} {gap:>9}"
+            )
+    print()
+
+
+def search_table(sizes: list[int]) -> None:
+    grid = f"{len(SEARCH_GAMMAS)} gammas 1e-1..1e4 x {len(SEARCH_SIGMAS)} sigmas"
+    print(f"Table 2: hyperparameter search over {grid}; {load()}")
+    print(
+        f"{'n':>6} {'selector':<22} {'time s':>9} {'ratio':>7} {'gamma':>9} {'sigma':>6}"
+        f" {'test RMSE':>10}"
+    )
+    for n in sizes:
+        X, y, Xt, yt = data(n, seed=1)
+        t_loo, cv = timed(
+            lambda X=X, y=y: LSSVMRegressorCV(
+                gammas=SEARCH_GAMMAS, sigmas=SEARCH_SIGMAS, standardize=False
+            ).fit(X, y),
+            3 if n <= 1000 else 1,
+        )
+        search = GridSearchCV(
+            LSSVMRegressor(standardize=False, compute_loo=False),
+            {"gamma": list(SEARCH_GAMMAS), "sigma": list(SEARCH_SIGMAS)},
+            cv=5,
+            scoring="neg_mean_squared_error",
+        )
+        t_grid, _ = timed(lambda s=search, X=X, y=y: s.fit(X, y), 1)
+        best = search.best_params_
+        rows = [
+            ("LSSVMRegressorCV (LOO)", t_loo, cv.gamma_, cv.sigma_, cv.predict(Xt)),
+            ("GridSearchCV 5-fold", t_grid, best["gamma"], best["sigma"], search.predict(Xt)),
+        ]
+        for name, t, g, s, pred in rows:
+            print(
+                f"{n:>6} {name:<22} {t:9.3f} {t_grid / t:7.1f} {g:9.3g} {s:6.3g}"
+                f" {rmse(pred, yt):10.4f}"
+            )
+    print()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="n = 100 and 1000 only")
+    parser.add_argument("--landmarks", type=int, default=500, help="fixed-size m")
+    args = parser.parse_args()
+    warnings.simplefilter("error")  # a jitter or convergence warning would void the figures
+    if args.quick:
+        fit_table([100, 1000], args.landmarks)
+        search_table([100, 1000])
+    else:
+        fit_table([100, 1000, 5000, 20000], args.landmarks)
+        search_table([100, 1000])
+
+
+if __name__ == "__main__":
+    main()
