@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -10,6 +12,16 @@ from ripser import ripser
 from scipy.spatial.distance import cdist, pdist, squareform
 
 from gprwarn.topology import barcodes, rips_threshold
+
+
+@pytest.fixture(autouse=True, params=["dense-small", "sparse"])
+def path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Run every test through both code paths: small clouds go dense unless forced sparse."""
+    if request.param == "sparse":
+        module = importlib.import_module("gprwarn.topology.barcodes")
+        monkeypatch.setattr(module, "DENSE_MAX", 0)
+    return request.param
+
 
 # ripser rounds every distance to float32 (relative spacing 2**-23 ~ 1.2e-7).
 FLOAT32_RTOL = 1e-6

@@ -51,6 +51,12 @@ Numerics
     projected onto their principal axes, where Delaunay is defined; a cloud on a
     line has no H1 (the flag complex of an interval graph is contractible per
     component).
+
+Small clouds
+    Up to ``DENSE_MAX`` distinct blocks (a region of interest is 42) the dense
+    distance matrix of the full filtration is cheaper than the Delaunay and
+    kd-tree machinery, and exact with no threshold at all; H0 then comes from
+    the minimum spanning tree of that matrix, still in float64.
 """
 
 from __future__ import annotations
@@ -59,11 +65,14 @@ import numpy as np
 import numpy.typing as npt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
-from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
-from scipy.spatial.distance import pdist
+from scipy.spatial import Delaunay, QhullError, cKDTree
+from scipy.spatial.distance import pdist, squareform
 
 #: Relative size of the smallest singular value below which a cloud counts as flat.
 _RANK_TOLERANCE = 1e-10
+#: Up to this many distinct blocks the dense matrix of the full filtration (at most
+#: 2 * 10**4 entries) costs less than building the sparse one; both are exact.
+DENSE_MAX = 100
 #: Factor by which the threshold grows when H1 classes are still alive at it.
 _GROWTH = 1.25
 
@@ -110,18 +119,33 @@ def barcodes(points: npt.ArrayLike, maxdim: int = 1) -> list[npt.NDArray[np.floa
 
     unique = np.unique(cloud, axis=0)
     n_duplicates = n - len(unique)
-    graph = _graph(unique)
+    if len(unique) <= DENSE_MAX:
+        mst_lengths, h1 = _small(unique, maxdim)
+    else:
+        graph = _graph(unique)
+        mst_lengths = graph.mst_lengths
+        # A flat cloud (the Delaunay graph of a line) or fewer than 4 blocks: no H1 class.
+        has_h1 = maxdim and len(unique) >= 4 and graph.points.shape[1] > 1
+        h1 = _h1(graph) if has_h1 else empty
 
-    h0_deaths = np.concatenate([np.zeros(n_duplicates), np.sort(graph.mst_lengths)])
     h0 = np.zeros((n, 2), dtype=np.float64)
-    h0[: n - 1, 1] = h0_deaths
+    h0[: n - 1, 1] = np.concatenate([np.zeros(n_duplicates), np.sort(mst_lengths)])
     h0[n - 1, 1] = np.inf
-    if maxdim == 0:
-        return [h0]
-    if graph.delaunay is None or len(unique) < 4:
-        # Fewer than four distinct blocks, or a flat cloud: no H1 class exists.
-        return [h0, empty]
-    return [h0, _h1(graph)]
+    return [h0] if maxdim == 0 else [h0, h1]
+
+
+def _small(
+    unique: npt.NDArray[np.float64], maxdim: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """EMST lengths and H1 of a small cloud from its dense distance matrix (full filtration)."""
+    dist = squareform(pdist(unique))
+    mst_lengths = minimum_spanning_tree(dist).data  # distinct blocks: no zero off the diagonal
+    if maxdim == 0 or len(unique) < 4:
+        return mst_lengths, np.empty((0, 2), dtype=np.float64)
+    from ripser import ripser
+
+    h1 = np.asarray(ripser(dist, distance_matrix=True, maxdim=1)["dgms"][1], dtype=np.float64)
+    return mst_lengths, h1[np.lexsort((h1[:, 1], h1[:, 0]))]
 
 
 def rips_threshold(points: npt.ArrayLike) -> float:
@@ -181,6 +205,7 @@ def _graph(unique: npt.NDArray[np.float64]) -> _Graph:
     flat = _principal_coordinates(unique)
     if flat.shape[1] == 1:
         gaps = np.diff(np.sort(flat[:, 0]))
+        graph.points = flat
         graph.mst_lengths = gaps
         graph.t_rng = float(gaps.max())
         return graph
@@ -393,8 +418,10 @@ def _h1(graph: _Graph) -> npt.NDArray[np.float64]:
     tree = graph.tree
     assert tree is not None
     m = len(pts)
-    diameter = float(pdist(pts[ConvexHull(pts).vertices]).max()) if pts.shape[1] > 1 else 0.0
-    t = max(graph.t_rng, _hole_guess(graph, graph.t_rng))
+    # At the bounding box's diagonal every edge is in: the complex is one simplex.
+    diameter = float(np.linalg.norm(np.ptp(pts, axis=0)))
+    guess = 0.0 if graph.delaunay is None else _hole_guess(graph, graph.t_rng)
+    t = max(graph.t_rng, guess)
     while True:
         t = min(t, diameter)
         # A hair above t: the kd-tree's rounding must not drop the edge that sets t.
