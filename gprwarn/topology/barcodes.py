@@ -70,9 +70,9 @@ from scipy.spatial.distance import pdist, squareform
 
 #: Relative size of the smallest singular value below which a cloud counts as flat.
 _RANK_TOLERANCE = 1e-10
-#: Up to this many distinct blocks the dense matrix of the full filtration (at most
-#: 2 * 10**4 entries) costs less than building the sparse one; both are exact.
-DENSE_MAX = 100
+#: Up to this many distinct blocks the dense matrix of the full filtration costs less
+#: than building the sparse one (measured crossover: 60-80 blocks); both are exact.
+DENSE_MAX = 60
 #: Factor by which the threshold grows when H1 classes are still alive at it.
 _GROWTH = 1.25
 
