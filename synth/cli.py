@@ -1,0 +1,108 @@
+"""``python -m synth``: generate survey files from the simulator."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import click
+
+from synth.blast import STUDY_PEAK_PRESSURE, Pulse
+from synth.integrator import SimulationError
+from synth.scene import PRESETS, preset
+from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig
+
+
+@click.group()
+def main() -> None:
+    """The synth discrete element simulator of a blast-loaded tunnel."""
+
+
+@main.command()
+@click.option("--preset", "preset_name", type=click.Choice(sorted(PRESETS)), default="default")
+@click.option("--blasts", type=click.IntRange(min=0), default=20, show_default=True)
+@click.option(
+    "--epochs",
+    type=click.IntRange(min=1),
+    default=None,
+    help="With --blasts 0: survey the quiet site this many times.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--peak-pressure",
+    type=click.FloatRange(min=0),
+    default=STUDY_PEAK_PRESSURE,
+    show_default=True,
+    help="Peak surface pressure of the pulse (Pa), before calibration.",
+)
+@click.option(
+    "--calibration",
+    type=click.FloatRange(min=0),
+    default=DEFAULT_CALIBRATION,
+    show_default=True,
+    help="Factor on the peak pressure for our model (docs/SIMULATOR.md).",
+)
+@click.option("--noise", type=click.FloatRange(min=0), default=0.02, show_default=True)
+@click.option("--missing", type=click.FloatRange(0, 1, max_open=True), default=0.0)
+@click.option("--particle-radius", type=click.FloatRange(min=0, min_open=True), default=None)
+@click.option("--site-id", default="synth", show_default=True)
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True)
+def blast(
+    preset_name: str,
+    blasts: int,
+    epochs: int | None,
+    seed: int,
+    peak_pressure: float,
+    calibration: float,
+    noise: float,
+    missing: float,
+    particle_radius: float | None,
+    site_id: str,
+    out: Path,
+) -> None:
+    """Simulate a blast sequence (or a quiet site) and write it as a survey file."""
+    from synth.run import simulate
+
+    if epochs is not None and blasts != 0:
+        raise click.UsageError("--epochs is only for a quiet site (--blasts 0)")
+    scene = preset(preset_name)
+    if particle_radius is not None:
+        scene = scene.with_(particle_radius=particle_radius)
+    config = RunConfig(
+        blasts=blasts, pulse=Pulse(peak=peak_pressure, calibration=calibration), seed=seed
+    )
+    bar_state: dict[str, object] = {}
+
+    def progress(k: int, fraction: float) -> None:
+        width = 30
+        done = int(fraction * width)
+        sys.stderr.write(f"\rblast {k:2d}/{blasts} [{'#' * done}{'.' * (width - done)}]")
+        sys.stderr.flush()
+        bar_state["open"] = True
+
+    def on_epoch(e: Epoch) -> None:
+        if bar_state.pop("open", False):
+            sys.stderr.write("\r" + " " * 50 + "\r")
+        click.echo(
+            f"epoch {e.event:2d}: crown displacement {e.crown_displacement:.4f} m, "
+            f"max {e.max_displacement:.4f} m, broken fraction {e.broken_fraction:.4f}"
+        )
+
+    try:
+        survey = simulate(
+            scene,
+            dataclasses.replace(config),
+            epochs=epochs,
+            site_id=site_id,
+            noise=noise,
+            missing_fraction=missing,
+            on_epoch=on_epoch,
+            progress=progress,
+        )
+    except SimulationError as exc:
+        raise click.ClickException(f"{exc}; nothing written to {out}") from None
+    from synth.output import write
+
+    write(survey, out)
+    click.echo(f"wrote {out} ({survey.n_epochs} epochs, {survey.n_blocks} blocks)")

@@ -1,0 +1,297 @@
+"""Bonds, contacts and their force law.
+
+One pair list holds every pair of disks closer than their radii plus a skin:
+intact bonds (spring in tension and compression, Mohr-Coulomb strength) and
+frictional contacts (broken bonds, and contacts that formed later). The list is
+rebuilt with ``cKDTree.query_pairs`` only when some disk has moved more than
+half the skin since the last build; per-pair state (shear force, bond state) is
+carried over by pair key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import cKDTree
+
+
+@dataclass
+class ContactLaw:
+    """Stiffness and friction of non-bonded contacts.
+
+    Contacts between disks of the same block take the rock's values
+    (``*_same``), contacts across blocks the joint's (``*_diff``). The normal
+    dashpot is ``c = 2 zeta sqrt(kn m_eff)`` on bonds and contacts alike.
+    """
+
+    kn_same: float
+    ks_same: float
+    tan_same: float
+    kn_diff: float
+    ks_diff: float
+    tan_diff: float
+    damping_ratio: float = 0.0
+
+
+@dataclass
+class Bonds:
+    """The fixed table of bonds; ``intact`` only ever goes from True to False."""
+
+    i: npt.NDArray[np.int64]
+    j: npt.NDArray[np.int64]
+    kn: npt.NDArray[np.float64]
+    ks: npt.NDArray[np.float64]
+    tension: npt.NDArray[np.float64]  # N, tensile force limit
+    cohesion: npt.NDArray[np.float64]  # N, shear force limit at zero normal force
+    tan_phi: npt.NDArray[np.float64]
+    rest: npt.NDArray[np.float64]  # m, rest length
+    intact: npt.NDArray[np.bool_] = field(default=None)  # type: ignore[assignment]
+    peak: npt.NDArray[np.float64] = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.intact is None:
+            self.intact = np.ones(len(self.i), dtype=bool)
+        if self.peak is None:
+            self.peak = np.zeros(len(self.i))
+
+    def __len__(self) -> int:
+        return len(self.i)
+
+    def keys(self, n: int) -> npt.NDArray[np.int64]:
+        return self.i * n + self.j
+
+    def subset(self, keep: npt.NDArray[np.bool_]) -> Bonds:
+        return Bonds(**{f.name: getattr(self, f.name)[keep] for f in fields(self)})
+
+
+@dataclass
+class Pairs:
+    """The current pair list and its per-pair state (arrays of equal length)."""
+
+    i: npt.NDArray[np.int64]
+    j: npt.NDArray[np.int64]
+    bond: npt.NDArray[np.int64]  # index into Bonds, -1 for a contact that never was a bond
+    bonded: npt.NDArray[np.bool_]
+    kn: npt.NDArray[np.float64]
+    ks: npt.NDArray[np.float64]
+    cn: npt.NDArray[np.float64]
+    tension: npt.NDArray[np.float64]
+    cohesion: npt.NDArray[np.float64]
+    tan_phi: npt.NDArray[np.float64]
+    rest: npt.NDArray[np.float64]
+    fs: npt.NDArray[np.float64]  # shear force, along t = (-n_y, n_x)
+    peak: npt.NDArray[np.float64] | None = None  # highest bond utilisation, when tracked
+
+    def __len__(self) -> int:
+        return len(self.i)
+
+    def take(self, idx: npt.NDArray[np.int64]) -> Pairs:
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return Pairs(**{k: None if v is None else v[idx] for k, v in values.items()})
+
+    def put_state(self, idx: npt.NDArray[np.int64], sub: Pairs) -> None:
+        """Write back the mutable state of a subset taken with :meth:`take`."""
+        self.bonded[idx] = sub.bonded
+        self.fs[idx] = sub.fs
+        self.kn[idx] = sub.kn
+        self.ks[idx] = sub.ks
+        self.tan_phi[idx] = sub.tan_phi
+        if self.peak is not None and sub.peak is not None:
+            self.peak[idx] = sub.peak
+
+
+def build_pairs(
+    x: npt.NDArray[np.float64],
+    y: npt.NDArray[np.float64],
+    radius: npt.NDArray[np.float64],
+    mass: npt.NDArray[np.float64],
+    group: npt.NDArray[np.int64],
+    bonds: Bonds,
+    law: ContactLaw,
+    skin: float,
+    old: Pairs | None,
+) -> Pairs:
+    """The neighbour list at the current positions, carrying state over from ``old``.
+
+    Every intact bond is in the list (a bond stretched beyond the cut-off has
+    broken in tension long before); an intact bond missing from the search is
+    added explicitly so no bond is ever lost by the search.
+    """
+    n = len(x)
+    cutoff = 2.0 * float(radius.max()) + skin
+    found = cKDTree(np.column_stack([x, y])).query_pairs(cutoff, output_type="ndarray")
+    found = np.sort(found.astype(np.int64), axis=1)
+    keys = found[:, 0] * n + found[:, 1]
+    bond_keys = bonds.keys(n)[bonds.intact]
+    keys = np.union1d(keys, bond_keys)  # sorted, unique
+    i, j = keys // n, keys % n
+
+    all_bond_keys = bonds.keys(n)
+    order = np.argsort(all_bond_keys)
+    pos = np.searchsorted(all_bond_keys, keys, sorter=order)
+    pos = np.minimum(pos, len(order) - 1) if len(order) else pos
+    if len(order):
+        cand = order[pos]
+        is_bond = all_bond_keys[cand] == keys
+    else:
+        cand = np.zeros(len(keys), dtype=np.int64)
+        is_bond = np.zeros(len(keys), dtype=bool)
+    bond = np.where(is_bond, cand, -1)
+    bonded = is_bond & bonds.intact[cand] if len(order) else is_bond
+
+    same = group[i] == group[j]
+    kn = np.where(same, law.kn_same, law.kn_diff)
+    ks = np.where(same, law.ks_same, law.ks_diff)
+    tan_phi = np.where(same, law.tan_same, law.tan_diff)
+    tension = np.zeros(len(keys))
+    cohesion = np.zeros(len(keys))
+    rest = radius[i] + radius[j]
+    if bonded.any():
+        b = bond[bonded]
+        kn[bonded] = bonds.kn[b]
+        ks[bonded] = bonds.ks[b]
+        tan_phi[bonded] = bonds.tan_phi[b]
+        tension[bonded] = bonds.tension[b]
+        cohesion[bonded] = bonds.cohesion[b]
+        rest[bonded] = bonds.rest[b]
+    m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
+    cn = 2.0 * law.damping_ratio * np.sqrt(kn * m_eff)
+
+    fs = np.zeros(len(keys))
+    if old is not None and len(old):
+        old_keys = old.i * n + old.j
+        at = np.searchsorted(old_keys, keys)
+        at = np.minimum(at, len(old_keys) - 1)
+        hit = old_keys[at] == keys
+        fs[hit] = old.fs[at[hit]]
+    return Pairs(i, j, bond, bonded, kn, ks, cn, tension, cohesion, tan_phi, rest, fs)
+
+
+def pair_forces(
+    pairs: Pairs,
+    px: npt.NDArray[np.float64],
+    py: npt.NDArray[np.float64],
+    vx: npt.NDArray[np.float64],
+    vy: npt.NDArray[np.float64],
+    w: npt.NDArray[np.float64],
+    radius: npt.NDArray[np.float64],
+    dt: float,
+    n: int,
+) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray, npt.NDArray[np.int64]]:
+    """Forces and torques on every disk from the pairs; updates the pair state.
+
+    Returns ``fx, fy, torque`` (length ``n``) and the indices (into ``pairs``)
+    of the bonds that broke in this step. Normal force is positive in
+    compression. The shear force is incremental (``dfs = -ks v_t dt``) and,
+    for contacts, capped by Coulomb friction; a bond breaks in tension when
+    ``-fn > tension`` and in shear when ``|fs| > cohesion + fn tan(phi)``.
+    """
+    if len(pairs) == 0:
+        return np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(0, dtype=np.int64)
+    i, j = pairs.i, pairs.j
+    dx = px[j] - px[i]
+    dy = py[j] - py[i]
+    dist = np.sqrt(dx * dx + dy * dy)
+    nx = dx / dist
+    ny = dy / dist
+    dvx = vx[j] - vx[i]
+    dvy = vy[j] - vy[i]
+    ri, rj = radius[i], radius[j]
+    vn = dvx * nx + dvy * ny
+    vt = dvy * nx - dvx * ny - (w[i] * ri + w[j] * rj)
+    bonded = pairs.bonded
+    gap = pairs.rest - dist  # > 0: compressed
+    touching = bonded | (gap > 0)
+    fn = pairs.kn * gap - pairs.cn * vn
+    fn = np.where(touching, fn, 0.0)
+    fs = np.where(touching, pairs.fs - pairs.ks * vt * dt, 0.0)
+    comp = np.maximum(fn, 0.0)
+    shear_limit = pairs.cohesion + comp * pairs.tan_phi
+    broke = np.flatnonzero(bonded & ((-fn > pairs.tension) | (np.abs(fs) > shear_limit)))
+    if pairs.peak is not None:
+        # Utilisation of each bond's strength (1 = failure), for the blast-damage rule.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u_t = np.where(fn < 0, -fn / pairs.tension, 0.0)
+            u_s = np.abs(fs) / shear_limit
+        u = np.where(bonded, np.fmax(u_t, u_s), 0.0)
+        np.maximum(pairs.peak, np.nan_to_num(u, nan=0.0, posinf=1.0), out=pairs.peak)
+    if broke.size:
+        bonded[broke] = False
+        # A broken bond leaves a contact: it holds no tension from now on.
+        fn[broke] = np.where(gap[broke] > 0, fn[broke], 0.0)
+        comp[broke] = np.maximum(fn[broke], 0.0)
+    limit = comp * pairs.tan_phi
+    fs = np.where(bonded, fs, np.clip(fs, -limit, limit))
+    pairs.fs = fs
+    fx_p = fn * nx - fs * ny
+    fy_p = fn * ny + fs * nx
+    fx = np.bincount(j, fx_p, n) - np.bincount(i, fx_p, n)
+    fy = np.bincount(j, fy_p, n) - np.bincount(i, fy_p, n)
+    tq = -(np.bincount(i, fs * ri, n) + np.bincount(j, fs * rj, n))
+    return fx, fy, tq, broke
+
+
+def strain_energy(pairs: Pairs, px: npt.NDArray, py: npt.NDArray) -> float:
+    """Elastic energy stored in the bonds and contacts (J per unit thickness)."""
+    dist = np.hypot(px[pairs.j] - px[pairs.i], py[pairs.j] - py[pairs.i])
+    gap = pairs.rest - dist
+    touching = pairs.bonded | (gap > 0)
+    en = 0.5 * pairs.kn * gap * gap
+    es = 0.5 * pairs.fs**2 / np.where(pairs.ks > 0, pairs.ks, np.inf)
+    return float(np.sum(np.where(touching, en + es, 0.0)))
+
+
+def gershgorin_omega2(
+    pairs: Pairs,
+    px: npt.NDArray,
+    py: npt.NDArray,
+    radius: npt.NDArray,
+    mass: npt.NDArray,
+    inertia: npt.NDArray,
+    n: int,
+) -> float:
+    """An upper bound on the squared highest natural frequency of the assembly.
+
+    Gershgorin's circle theorem on the mass-normalised stiffness matrix: each
+    pair adds ``kn a_n a_n^T + ks a_s a_s^T`` over the six degrees of freedom of
+    its two disks; a row's absolute sum bounds the eigenvalues.
+    """
+    # Every listed pair counts, touching or not: any of them may close within the skin.
+    i, j = pairs.i, pairs.j
+    dx, dy = px[j] - px[i], py[j] - py[i]
+    dist = np.hypot(dx, dy)
+    nx, ny = dx / dist, dy / dist
+    smi, smj = np.sqrt(mass[i]), np.sqrt(mass[j])
+    sii, sij = np.sqrt(inertia[i]), np.sqrt(inertia[j])
+    # |a| entries, mass-normalised: (xi, yi, thi, xj, yj, thj)
+    an = [np.abs(nx) / smi, np.abs(ny) / smi, 0.0 * nx, np.abs(nx) / smj, np.abs(ny) / smj]
+    an_sum = sum(an)
+    as_ = [
+        np.abs(ny) / smi,
+        np.abs(nx) / smi,
+        radius[i] / sii,
+        np.abs(ny) / smj,
+        np.abs(nx) / smj,
+        radius[j] / sij,
+    ]
+    as_sum = sum(as_)
+    kn, ks = pairs.kn, pairs.ks
+    rows = np.zeros((3, n))
+    for dof, owner, a_n, a_s in (
+        (0, i, an[0], as_[0]),
+        (1, i, an[1], as_[1]),
+        (2, i, 0.0, as_[2]),
+        (0, j, an[3], as_[3]),
+        (1, j, an[4], as_[4]),
+        (2, j, 0.0, as_[5]),
+    ):
+        rows[dof] += np.bincount(owner, kn * a_n * an_sum + ks * a_s * as_sum, n)
+    return float(rows.max()) if n else 0.0
+
+
+def critical_time_step(omega2: float) -> float:
+    """The undamped explicit (symplectic Euler) stability limit 2 / omega_max."""
+    return 2.0 / math.sqrt(omega2) if omega2 > 0 else math.inf
