@@ -27,15 +27,15 @@ import numpy as np
 import numpy.typing as npt
 
 from gprwarn.rules import (
-    Observation,
     Reference,
     WarningSettings,
     build_rules,
     estimate_noise_band,
     evaluate,
     lookback,
+    observe,
 )
-from gprwarn.store import Assessment, EpochRecord, EpochSummary, SiteRecord, Store, open_store
+from gprwarn.store import Assessment, EpochRecord, SiteRecord, Store, open_store
 
 #: What ``ingest`` did with one file.
 STORED, UNCHANGED, REJECTED = "stored", "unchanged", "rejected"
@@ -243,21 +243,6 @@ def _epoch_record(
 # ---------------------------------------------------------------- warnings
 
 
-def observation(summary: EpochSummary | EpochRecord) -> Observation:
-    n_region = (
-        summary.n_region
-        if isinstance(summary, EpochSummary)
-        else int(summary.region_positions.shape[0])
-    )
-    return Observation(
-        time_ns=summary.time_ns,
-        features=summary.features,
-        sigma=summary.sigma,
-        n_missing=summary.n_missing,
-        n_region=n_region,
-    )
-
-
 def reevaluate(store: Store, site: SiteRecord, since_ns: int | None = None) -> int:
     """Re-evaluate the warnings of a site's epochs at or after ``since_ns``, in time order.
 
@@ -268,7 +253,7 @@ def reevaluate(store: Store, site: SiteRecord, since_ns: int | None = None) -> i
     rules = build_rules(settings)
     reference = Reference.from_dict(site.reference)
     summaries = store.summaries(site.site_id, since_ns=since_ns, lookback=lookback(rules))
-    history = [observation(s) for s in summaries]
+    history = [observe(s) for s in summaries]
     assessments = []
     for index, summary in enumerate(summaries):
         if since_ns is not None and summary.time_ns < since_ns:

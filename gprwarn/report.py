@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gprwarn.rules import Level, Reference, WarningSettings, drop_band, relative_drop
+from gprwarn.rules import Level, Reference, WarningSettings, drop_band, observe, relative_drop
 from gprwarn.store import EpochRecord, Store
 
 LEVEL_COLORS = {
@@ -226,9 +226,7 @@ def plot_h1_count(records: Sequence[EpochRecord], reference: Reference, path: Pa
 
 
 def _obs(record: EpochRecord) -> Any:
-    from gprwarn.ingest import observation
-
-    return observation(record)
+    return observe(record)
 
 
 def _select(records: Sequence[EpochRecord], wanted: Sequence[str]) -> list[int]:

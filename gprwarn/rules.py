@@ -27,8 +27,9 @@ The study's criterion, made robust (docs/MONITORING.md explains the numbers):
 The noise band is estimated from the survey's ``position_sigma`` by perturbing
 the reference region (:func:`estimate_noise_band`), never a fixed number.
 
-Only numpy is imported at module level: ``gprwarn status`` reads levels through
-this module on every cron run.
+Only the standard library is imported at module level (numpy and the topology
+only where the noise band is estimated): ``gprwarn status`` reads levels
+through this module on every cron run.
 """
 
 from __future__ import annotations
@@ -38,10 +39,11 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from enum import IntEnum
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-import numpy as np
-import numpy.typing as npt
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 
 class Level(IntEnum):
@@ -253,9 +255,23 @@ class Rule(Protocol):
 def relative_drop(reference: Reference, observation: Observation) -> float:
     """``(L_ref - L) / L_ref`` of the longest H1 bar; positive when the hole shrinks."""
     length = float(observation.features.get("h1_longest_length", math.nan))
-    if not np.isfinite(length):
+    if not math.isfinite(length):
         length = 0.0  # no finite H1 bar left: the hole has closed
     return (reference.h1_longest_length - length) / reference.h1_longest_length
+
+
+def observe(epoch: Any) -> Observation:
+    """What the rules see of a stored epoch (an ``EpochSummary`` or an ``EpochRecord``)."""
+    n_region = getattr(epoch, "n_region", None)
+    if n_region is None:
+        n_region = len(epoch.region_positions)
+    return Observation(
+        time_ns=epoch.time_ns,
+        features=epoch.features,
+        sigma=epoch.sigma,
+        n_missing=epoch.n_missing,
+        n_region=int(n_region),
+    )
 
 
 def drop_band(reference: Reference, observation: Observation) -> tuple[float, float] | None:
@@ -483,6 +499,8 @@ def estimate_noise_band(
     samples
         Number of perturbations; the seed is fixed, so the band is reproducible.
     """
+    import numpy as np
+
     from gprwarn.topology import barcodes, features
 
     cloud = np.asarray(cloud, dtype=np.float64)

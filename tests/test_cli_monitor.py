@@ -197,7 +197,8 @@ def test_status_imports_no_heavy_library(sites):
     assert out.returncode == 2
     imported = {line.split("|")[-1].strip().split(".")[0] for line in out.stderr.splitlines()}
     assert "gprwarn" in imported
-    assert imported.isdisjoint({"scipy", "ripser", "xarray", "matplotlib", "netCDF4", "sklearn"})
+    heavy = {"numpy", "scipy", "ripser", "xarray", "matplotlib", "netCDF4", "sklearn"}
+    assert imported.isdisjoint(heavy), imported & heavy
 
 
 def test_four_processes_at_once_store_every_epoch_once(tmp_path):

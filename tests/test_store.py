@@ -103,6 +103,8 @@ def test_site_and_epoch_round_trip(store):
     assert np.isnan(back.features["h1_min_birth_long"])
     assert back.truth == epoch.truth and back.event == 0 and back.sigma == 0.02
     assert store.site_ids() == ["s1"] and store.get_site("nope") is None
+    assert store.get_reference("s1") == (site.reference, site.settings)
+    assert store.get_reference("nope") is None
 
 
 @settings(max_examples=25, deadline=None)

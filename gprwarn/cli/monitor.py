@@ -2,7 +2,8 @@
 
 ``status`` runs from cron every few minutes, so this module imports only
 click at load time, and ``status``/``history`` import only the store and the
-rule levels (sqlite3, json, numpy): never scipy, ripser, xarray or matplotlib.
+rule levels (sqlite3, json): not even numpy, and never scipy, ripser, xarray
+or matplotlib.
 """
 
 from __future__ import annotations
@@ -163,10 +164,9 @@ def site_status(
     store: Any, site_id: str, *, max_age_s: float | None = None, now_s: float | None = None
 ) -> dict[str, Any]:
     """The status of one site as plain data: level, reason and the numbers behind them."""
-    from gprwarn.ingest import observation
-    from gprwarn.rules import Level, Reference, WarningSettings, drop_band, relative_drop
+    from gprwarn.rules import Level, Reference, WarningSettings, drop_band, observe, relative_drop
 
-    site = store.get_site(site_id)
+    site = store.get_reference(site_id)
     out: dict[str, Any] = {"site_id": site_id}
     if site is None:
         out.update(level="UNKNOWN", reason=f"site {site_id!r} is not in the store", findings=[])
@@ -176,10 +176,9 @@ def site_status(
         out.update(level="UNKNOWN", reason="no epoch stored for this site", findings=[])
         return out
     summary = latest[0]
-    reference = Reference.from_dict(site.reference)
-    settings = WarningSettings.from_dict(site.settings)
-
-    obs = observation(summary)
+    reference = Reference.from_dict(site[0])
+    settings = WarningSettings.from_dict(site[1])
+    obs = observe(summary)
     bounds = drop_band(reference, obs)
     level, findings = Level(summary.level), list(summary.findings)
     now_s = time.time() if now_s is None else now_s
@@ -312,16 +311,15 @@ def _unknown_exit(reason: str, as_json: bool) -> None:
 
 def history_rows(store: Any, site_id: str) -> list[dict[str, Any]]:
     """Every epoch of a site in time order: features, level and why."""
-    from gprwarn.ingest import observation
-    from gprwarn.rules import Level, Reference, drop_band, relative_drop
+    from gprwarn.rules import Level, Reference, drop_band, observe, relative_drop
 
-    site = store.get_site(site_id)
+    site = store.get_reference(site_id)
     if site is None:
         return []
-    reference = Reference.from_dict(site.reference)
+    reference = Reference.from_dict(site[0])
     rows = []
     for summary in store.summaries(site_id):
-        obs = observation(summary)
+        obs = observe(summary)
         bounds = drop_band(reference, obs)
         rows.append(
             {

@@ -6,8 +6,8 @@ touching ingest or the commands. Records are plain dataclasses of numbers,
 strings and numpy arrays; times are integer nanoseconds since 1970 (UTC), the
 same instants as ``Survey.times``.
 
-This module imports only the standard library and numpy: ``gprwarn status``
-goes through it on every cron run.
+This module imports only the standard library (numpy only for type checking):
+``gprwarn status`` goes through it on every cron run.
 """
 
 from __future__ import annotations
@@ -18,10 +18,11 @@ from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import numpy.typing as npt
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,6 +127,10 @@ class Store(ABC):
     @abstractmethod
     def get_site(self, site_id: str) -> SiteRecord | None:
         """The site, or None when it is not in the store."""
+
+    @abstractmethod
+    def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        """A site's ``(reference, settings)`` without its region (what status needs), or None."""
 
     @abstractmethod
     def put_site(self, site: SiteRecord) -> None:

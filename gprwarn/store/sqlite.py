@@ -24,10 +24,7 @@ import time as _time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-import numpy.typing as npt
+from typing import TYPE_CHECKING, Any
 
 from gprwarn.store.base import (
     Assessment,
@@ -37,6 +34,10 @@ from gprwarn.store.base import (
     Store,
     StoreError,
 )
+
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 #: Seconds a writer waits for another writer's lock before giving up.
 BUSY_TIMEOUT_S = 120.0
@@ -89,11 +90,19 @@ _SUMMARY_COLUMNS = (
 )
 
 
+# numpy is imported inside the functions that decode arrays: status reads only
+# JSON and numbers, and skipping numpy's import is a third of its start-up.
+
+
 def _floats(blob: bytes, columns: int) -> npt.NDArray[np.float64]:
+    import numpy as np
+
     return np.frombuffer(blob, dtype="<f8").reshape(-1, columns).copy()
 
 
 def _blob(values: npt.ArrayLike) -> bytes:
+    import numpy as np
+
     return np.ascontiguousarray(values, dtype="<f8").tobytes()
 
 
@@ -204,6 +213,8 @@ class SQLiteStore(Store):
         return [r[0] for r in rows]
 
     def get_site(self, site_id: str) -> SiteRecord | None:
+        import numpy as np
+
         row = self._conn.execute(
             "SELECT site_id, reference_ns, region_ids, reference, settings FROM sites "
             "WHERE site_id = ?",
@@ -219,7 +230,15 @@ class SQLiteStore(Store):
             settings=json.loads(row[4]),
         )
 
+    def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        row = self._conn.execute(
+            "SELECT reference, settings FROM sites WHERE site_id = ?", (site_id,)
+        ).fetchone()
+        return None if row is None else (json.loads(row[0]), json.loads(row[1]))
+
     def put_site(self, site: SiteRecord) -> None:
+        import numpy as np
+
         self._require_transaction()
         self._conn.execute(
             "INSERT INTO sites VALUES (?, ?, ?, ?, ?, ?)",
@@ -247,6 +266,8 @@ class SQLiteStore(Store):
         return out
 
     def put_epochs(self, records: Sequence[EpochRecord], *, replace: bool = False) -> None:
+        import numpy as np
+
         self._require_transaction()
         now = _time.time()
         for r in records:

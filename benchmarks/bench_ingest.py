@@ -1,0 +1,219 @@
+"""User-facing speed of the monitoring core: status, one epoch's ingest, a batch of files.
+
+Run: ``python benchmarks/bench_ingest.py [--files 1000] [--repeat 5]``. Prints one
+table; every row sets our figure beside a reference measured in the same run
+and gives the ratio:
+
+- ``status``: ``gprwarn status`` on a store of 100 sites x 100 epochs, wall
+  time with start-up, against the bare interpreter start-up (``python -c pass``)
+  and against ``gprwarn --version`` (click + the lazy group).
+- one epoch: ``ingest_file`` of a one-epoch, 42-block region file into an
+  existing site, in-process (start-up excluded), against the same epoch with
+  dense ripser on the full distance matrix in place of our barcodes (the naive
+  reference; its answer is identical for 42 blocks, checked below).
+- batch: 1,000 one-epoch files (10 sites x 100 epochs) with ``--jobs 2``
+  against ``--jobs 1``, and the re-run of the same batch, where every file is
+  recognised by its hash and nothing is recomputed.
+
+Timings are noisy on a shared machine: the table also prints ``uptime``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from monitor_sites import site_survey
+
+from gprwarn.ingest import ingest_file, ingest_paths
+from gprwarn.rules import WarningSettings
+from gprwarn.store import EpochRecord, open_store
+from gprwarn.survey import Survey, write_survey
+
+
+def _wall(cmd: list[str], repeat: int, env: dict | None = None) -> float:
+    times = []
+    for _ in range(repeat):
+        started = time.perf_counter()
+        subprocess.run(cmd, capture_output=True, env=env, check=False)
+        times.append(time.perf_counter() - started)
+    return statistics.median(times)
+
+
+def _one_epoch(survey: Survey, i: int) -> Survey:
+    return Survey(
+        site_id=survey.site_id,
+        times=survey.times[i : i + 1],
+        block_ids=survey.block_ids,
+        positions=survey.positions[i : i + 1],
+        position_sigma=survey.position_sigma,
+        events=survey.events[i : i + 1],
+        opening=survey.opening,
+    )
+
+
+def _status_store(root: Path, sites: int, epochs: int) -> Path:
+    """A store of sites x epochs, filled through the store API from one real site's epochs."""
+    seed_db = root / "seed.sqlite"
+    path = write_survey(
+        site_survey(site_id="seed", convergence=np.linspace(0, 1, 20)), root / "s.nc"
+    )
+    with open_store(seed_db) as seed:
+        ingest_file(seed, path)
+        site = seed.get_site("seed")
+        records = seed.epochs("seed")
+    db = root / "status.sqlite"
+    with open_store(db) as store, store.transaction():
+        for s in range(sites):
+            name = f"site-{s:03d}"
+            store.put_site(
+                type(site)(name, site.reference_ns, site.region_ids, site.reference, site.settings)
+            )
+            batch = []
+            for e in range(epochs):
+                r = records[e % len(records)]
+                batch.append(
+                    EpochRecord(
+                        site_id=name,
+                        time_ns=site.reference_ns + e * 86_400_000_000_000,
+                        digest=f"{name}-{e}",
+                        source=r.source,
+                        file_hash=f"{name}-{e}",
+                        event=e,
+                        sigma=r.sigma,
+                        region_positions=r.region_positions,
+                        n_missing=r.n_missing,
+                        diagrams=r.diagrams,
+                        features=r.features,
+                        level=r.level,
+                        findings=r.findings,
+                    )
+                )
+            store.put_epochs(batch)
+    return db
+
+
+def _dense_barcodes(points: np.ndarray, maxdim: int = 1) -> list[np.ndarray]:
+    from ripser import ripser
+    from scipy.spatial.distance import pdist, squareform
+
+    return ripser(squareform(pdist(points)), distance_matrix=True, maxdim=maxdim)["dgms"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--files", type=int, default=1000)
+    parser.add_argument("--repeat", type=int, default=5)
+    args = parser.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+
+        # ---- status
+        db = _status_store(root, 100, 100)
+        gprwarn = [sys.executable, "-m", "gprwarn"]
+        status = _wall([*gprwarn, "status", "--db", str(db)], args.repeat)
+        bare = _wall([sys.executable, "-c", "pass"], args.repeat)
+        version = _wall([*gprwarn, "--version"], args.repeat)
+        rows.append(
+            ("status, 100 sites x 100 epochs (wall, s)", status, "python -c pass", bare, "< 0.5")
+        )
+        rows.append(("status (wall, s)", status, "gprwarn --version", version, "< 0.5"))
+
+        # ---- one epoch into an existing site, in-process
+        settings = WarningSettings()
+        n_one = 40
+        survey = site_survey(site_id="one", convergence=np.linspace(0, 0.5, n_one + 1))
+        files = [
+            write_survey(_one_epoch(survey, i), root / "one" / f"{i:03d}.nc")
+            for i in range(n_one + 1)
+        ]
+
+        def timed(db_name: str) -> float:
+            with open_store(root / db_name) as store:
+                ingest_file(store, files[0], settings=settings)  # creates the site
+                ingest_file(store, files[1], settings=settings)  # warms imports and caches
+                times = []
+                for f in files[2:]:
+                    started = time.perf_counter()
+                    result = ingest_file(store, f, settings=settings)
+                    times.append(time.perf_counter() - started)
+                    assert result.stored == 1, result.line()
+            return statistics.median(times)
+
+        ours = timed("one.sqlite")
+        import gprwarn.topology as topology
+
+        original = topology.barcodes
+        topology.barcodes = _dense_barcodes  # the naive reference, same everything else
+        try:
+            dense = timed("dense.sqlite")
+        finally:
+            topology.barcodes = original
+        with open_store(root / "one.sqlite") as a, open_store(root / "dense.sqlite") as b:
+            la = np.array([s.features["h1_longest_length"] for s in a.summaries("one")])
+            lb = np.array([s.features["h1_longest_length"] for s in b.summaries("one")])
+        gap = float(np.max(np.abs(la - lb)))
+        rows.append(
+            (
+                f"ingest one 42-block epoch (ms, max |dL| vs dense {gap:.1e} m)",
+                1e3 * ours,
+                "dense ripser",
+                1e3 * dense,
+                "< 20",
+            )
+        )
+
+        # ---- a batch of files
+        per_site = args.files // 10
+        batch = root / "batch"
+        for s in range(10):
+            sv = site_survey(site_id=f"b{s}", convergence=np.linspace(0, 1.0, per_site), seed=s)
+            for i in range(per_site):
+                write_survey(_one_epoch(sv, i), batch / f"b{s}" / f"{i:04d}.nc")
+        n_files = 10 * per_site
+
+        def batch_rate(jobs: int, name: str) -> float:
+            started = time.perf_counter()
+            results = ingest_paths(root / name, [batch], jobs=jobs, settings=settings)
+            elapsed = time.perf_counter() - started
+            assert sum(r.stored for r in results) == n_files
+            return n_files / elapsed
+
+        two = batch_rate(2, "jobs2.sqlite")
+        one = batch_rate(1, "jobs1.sqlite")
+        rows.append(
+            (f"batch of {n_files} files, --jobs 2 (epochs/s)", two, "--jobs 1", one, ">= 50")
+        )
+        started = time.perf_counter()
+        again = ingest_paths(root / "jobs1.sqlite", [batch], jobs=1, settings=settings)
+        rerun = n_files / (time.perf_counter() - started)
+        assert all(r.status == "unchanged" for r in again)
+        rows.append(
+            ("re-run, unchanged files skipped by hash (files/s)", rerun, "first --jobs 1", one, "")
+        )
+
+    load = os.getloadavg()
+    print(
+        f"bench_ingest: {time.strftime('%Y-%m-%d %H:%M:%S')}, load average "
+        f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores"
+    )
+    print(f"{'measure':<58} {'ours':>9} {'reference':>20} {'ref':>9} {'ratio':>7} {'target':>7}")
+    for name, value, ref_name, ref, target in rows:
+        print(
+            f"{name:<58} {value:>9.3f} {ref_name:>20} {ref:>9.3f} {value / ref:>7.2f} {target:>7}"
+        )
+
+
+if __name__ == "__main__":
+    main()
