@@ -272,3 +272,13 @@ def test_sigkill_mid_batch_leaves_a_sound_store_and_a_rerun_completes(tmp_path):
         got = [(s.time_ns, s.level, s.features) for s in a.summaries("k")]
         want = [(s.time_ns, s.level, s.features) for s in b.summaries("k")]
     assert got == want and len(got) == survey.n_epochs
+
+
+def test_a_corrupt_store_is_a_clear_error(tmp_path, sites):
+    _, files = sites
+    db = tmp_path / "junk.sqlite"
+    db.write_bytes(b"not a database at all" * 200)
+    status = _run("status", "--db", str(db))
+    assert status.exit_code == 3 and str(db) in status.stdout
+    ingest = _run("ingest", "--db", str(db), str(files["quiet"]))
+    assert ingest.exit_code == 1 and str(db) in ingest.stderr

@@ -264,3 +264,19 @@ def test_two_jobs_store_what_one_job_stores(tmp_path):
             assert [(s.time_ns, s.level, s.features) for s in sa] == [
                 (s.time_ns, s.level, s.features) for s in sb
             ]
+
+
+def test_coinciding_and_collinear_blocks_do_not_break_ingest(tmp_path):
+    survey = site_survey(convergence=(0.0, 0.0, 0.0))
+    region = np.argsort(np.linalg.norm(survey.positions[0], axis=1))[:42]
+    survey.positions[1, region[1]] = survey.positions[1, region[0]]  # two blocks in one place
+    survey.positions[2, region[:10], 1] = 0.0  # ten blocks on one line
+    path = write_survey(survey, tmp_path / "odd.nc")
+    with open_store(tmp_path / "db.sqlite") as store:
+        assert ingest_file(store, path, settings=FAST).status == STORED
+        summaries = store.summaries("site-a")
+    assert len(summaries) == 3
+    assert all(np.isfinite(s.features["h1_longest_length"]) for s in summaries)
+    # Every region block is still one H0 bar, coinciding ones included.
+    assert [s.features["h0_count"] for s in summaries] == [42.0, 42.0, 42.0]
+    assert Level(summaries[0].level) == Level.OK
