@@ -16,7 +16,7 @@ so it gets centred targets. Times are the best of several runs for small n.
 Table 1: fit and predict time, test RMSE, and the time ratios to KernelRidge.
 ``lssvm`` computes the closed-form leave-one-out residuals as part of its fit,
 ``lssvm-noloo`` does not (``compute_loo=False``), the model is the same.
-``fixed-m`` is the fixed-size LS-SVM on m Nystroem landmarks; ``vs exact`` is
+``fixed-m`` is the fixed-size LS-SVM on m Nystroem landmarks (m = 500, 2000); ``vs exact`` is
 the relative RMS distance of its test predictions to the exact LS-SVM's
 (not available at n = 20000, where the exact fit is not run).
 
@@ -70,7 +70,7 @@ def rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean((a - b) ** 2)))
 
 
-def fit_table(sizes: list[int], landmarks: int) -> None:
+def fit_table(sizes: list[int], landmarks: list[int]) -> None:
     print(
         f"Table 1: fit / predict (2000 test samples); gamma={GAMMA:g}, sigma={SIGMA:g}; {load()}"
     )
@@ -95,11 +95,11 @@ def fit_table(sizes: list[int], landmarks: int) -> None:
             ]
         if exact:  # SVR's SMO at n = 20000 takes many minutes on this machine
             models.append(("SVR", SVR(C=GAMMA, gamma=rbf, epsilon=0.1 * y.std()), False))
-        m = min(landmarks, n)
-        fixed = LSSVMRegressor(
-            gamma=GAMMA, sigma=SIGMA, standardize=False, n_components=m, random_state=0
-        )
-        models.append((f"fixed-{m}", fixed, False))
+        for m in sorted({min(k, n) for k in landmarks}):
+            fixed = LSSVMRegressor(
+                gamma=GAMMA, sigma=SIGMA, standardize=False, n_components=m, random_state=0
+            )
+            models.append((f"fixed-{m}", fixed, False))
         base_fit = base_pred = None
         exact_pred = None
         for name, model, centred in models:
@@ -161,7 +161,9 @@ def search_table(sizes: list[int]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="n = 100 and 1000 only")
-    parser.add_argument("--landmarks", type=int, default=500, help="fixed-size m")
+    parser.add_argument(
+        "--landmarks", type=int, nargs="+", default=[500, 2000], help="fixed-size m values"
+    )
     args = parser.parse_args()
     warnings.simplefilter("error")  # a jitter or convergence warning would void the figures
     if args.quick:
