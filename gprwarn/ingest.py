@@ -27,11 +27,13 @@ import numpy as np
 import numpy.typing as npt
 
 from gprwarn.rules import (
+    Level,
     Reference,
     WarningSettings,
     build_rules,
     estimate_noise_band,
     evaluate,
+    hold,
     lookback,
     observe,
 )
@@ -252,15 +254,20 @@ def reevaluate(store: Store, site: SiteRecord, since_ns: int | None = None) -> i
     settings = WarningSettings.from_dict(site.settings)
     rules = build_rules(settings)
     reference = Reference.from_dict(site.reference)
-    summaries = store.summaries(site.site_id, since_ns=since_ns, lookback=lookback(rules))
+    # At least one epoch back: a level may be held over from the previous epoch.
+    back = max(lookback(rules), 1)
+    summaries = store.summaries(site.site_id, since_ns=since_ns, lookback=back)
     history = [observe(s) for s in summaries]
     assessments = []
+    previous: Level | None = None
     for index, summary in enumerate(summaries):
         if since_ns is not None and summary.time_ns < since_ns:
+            previous = Level(summary.level)
             continue
-        verdict = evaluate(rules, reference, history, index)
+        verdict = hold(evaluate(rules, reference, history, index), previous)
         findings = [f.to_dict() for f in verdict.findings]
         assessments.append(Assessment(summary.time_ns, int(verdict.level), findings))
+        previous = verdict.level
     store.set_assessments(site.site_id, assessments)
     return len(assessments)
 

@@ -460,6 +460,27 @@ def evaluate(
     return Verdict(level, tuple(findings))
 
 
+def hold(verdict: Verdict, previous: Level | None) -> Verdict:
+    """Keep a raised level through an epoch that cannot be evaluated.
+
+    A collapsing crown loses blocks from the survey (fallen, buried, out of
+    the radar's reach): an epoch too gappy to evaluate after a WARNING or
+    CRITICAL must not lower the alarm to UNKNOWN, which ranks below them. The
+    previous level is kept, with the coverage finding saying why.
+    """
+    gappy = verdict.level == Level.UNKNOWN and any(f.rule == "coverage" for f in verdict.findings)
+    if not gappy or previous not in (Level.WARNING, Level.CRITICAL):
+        return verdict
+    held = Finding(
+        "coverage",
+        previous,  # type: ignore[arg-type]
+        f"{verdict.findings[0].reason}; {previous.name} held from the last usable epoch",  # type: ignore[union-attr]
+        verdict.findings[0].value,
+        verdict.findings[0].threshold,
+    )
+    return Verdict(previous, (held,))  # type: ignore[arg-type]
+
+
 def lookback(rules: Sequence[Rule]) -> int:
     """How many earlier epochs evaluating one epoch can read."""
     return max((r.lookback for r in rules), default=0)

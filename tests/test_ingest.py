@@ -280,3 +280,17 @@ def test_coinciding_and_collinear_blocks_do_not_break_ingest(tmp_path):
     # Every region block is still one H0 bar, coinciding ones included.
     assert [s.features["h0_count"] for s in summaries] == [42.0, 42.0, 42.0]
     assert Level(summaries[0].level) == Level.OK
+
+
+def test_blocks_lost_after_an_alarm_do_not_lower_it(tmp_path):
+    survey = site_survey(convergence=(*CLOSING, 1.3, 1.4))
+    region = np.argsort(np.linalg.norm(survey.positions[0], axis=1))[:42]
+    survey.positions[-2:, region[:30]] = np.nan  # the crown fell: its blocks are gone
+    path = write_survey(survey, tmp_path / "fell.nc")
+    with open_store(tmp_path / "db.sqlite") as store:
+        ingest_file(store, path, settings=FAST)
+        summaries = store.summaries("site-a")
+    assert Level(summaries[-3].level) == Level.CRITICAL
+    for s in summaries[-2:]:
+        assert Level(s.level) == Level.CRITICAL
+        assert s.findings[0]["rule"] == "coverage" and "held" in s.findings[0]["reason"]

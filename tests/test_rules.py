@@ -220,3 +220,18 @@ def test_drop_rule_name_and_factor():
     rule = H1DropRule(critical_factor=2.0)
     finding = rule.evaluate(REF, [_obs(20 * (1 - 0.013))], 0)
     assert finding.level == Level.CRITICAL and finding.threshold == pytest.approx(0.012)
+
+
+def test_a_gappy_epoch_after_an_alarm_keeps_the_alarm():
+    from gprwarn.rules import hold
+
+    gappy = _level([_obs(10.0, missing=30)])
+    assert gappy.level == Level.UNKNOWN
+    for previous in (Level.WARNING, Level.CRITICAL):
+        held = hold(gappy, previous)
+        assert held.level == previous and held.findings[0].rule == "coverage"
+        assert f"{previous.name} held" in held.findings[0].reason
+    assert hold(gappy, Level.OK).level == Level.UNKNOWN
+    assert hold(gappy, None).level == Level.UNKNOWN
+    fine = _level([_obs(20.0)])
+    assert hold(fine, Level.CRITICAL) == fine  # a usable epoch speaks for itself
