@@ -112,11 +112,8 @@ def expand_paths(paths: Iterable[str | os.PathLike[str]]) -> list[str]:
         elif not os.path.exists(path) and glob.has_magic(path):
             matches = sorted(glob.glob(path, recursive=True))
             for found in matches or [path]:
-                if os.path.isdir(found):
-                    out.extend(p for p in expand_paths([found]) if os.path.abspath(p) not in seen)
-                    seen.update(os.path.abspath(p) for p in out)
-                else:
-                    add(found)
+                for file in expand_paths([found]) if os.path.isdir(found) else [found]:
+                    add(file)
         else:
             add(path)
     return out

@@ -240,6 +240,8 @@ def test_expand_paths_files_directories_globs(tmp_path):
     names = [str(Path(p).relative_to(tmp_path)) for p in got]
     assert names == ["d/a.nc", "d/b.nc", "d/sub/c.nc", "missing.nc"]
     assert expand_paths([str(tmp_path / "none*.nc")]) == [str(tmp_path / "none*.nc")]
+    by_glob = expand_paths([str(tmp_path / "d" / "s*"), str(tmp_path / "d" / "sub" / "c.nc")])
+    assert [str(Path(p).relative_to(tmp_path)) for p in by_glob] == ["d/sub/c.nc"]
 
 
 def test_missing_file_is_one_rejection(tmp_path):
