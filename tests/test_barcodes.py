@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from ripser import ripser
+from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial.distance import cdist, pdist, squareform
 
 from gprwarn.topology import barcodes, rips_threshold
@@ -102,19 +103,31 @@ def test_matches_dense_ripser_in_3d() -> None:
     assert_same(ours[1], reference[1])
 
 
-def test_rips_threshold_is_the_longest_rng_edge_by_brute_force() -> None:
-    points = np.random.default_rng(8).uniform(0, 10, (60, 2))
+def test_rips_threshold_is_the_longest_rng_edge_outside_the_emst_by_brute_force() -> None:
+    points = np.random.default_rng(8).uniform(0, 10, (90, 2))
     dist = squareform(pdist(points))
+    tree = minimum_spanning_tree(dist).tocoo()
+    in_tree = {(min(a, b), max(a, b)) for a, b in zip(tree.row, tree.col, strict=True)}
     longest = 0.0
     for u in range(len(points)):
         for v in range(u + 1, len(points)):
             r = dist[u, v]
             in_lune = (dist[u] < r) & (dist[v] < r)
-            if not in_lune.any():
+            if not in_lune.any() and (u, v) not in in_tree:
                 longest = max(longest, r)
     assert rips_threshold(points) == pytest.approx(longest, rel=1e-12)
     births = barcodes(points)[1][:, 0]
     assert births.max() <= longest * (1 + FLOAT32_RTOL)
+
+
+def test_a_far_outlier_does_not_push_the_threshold_out() -> None:
+    points = jittered_grid(300, seed=16)
+    with_outlier = np.r_[points, [[5e4, 0.0]]]
+    # The outlier joins the cloud by an EMST edge only, so no class is born out there.
+    assert rips_threshold(with_outlier) == pytest.approx(rips_threshold(points))
+    h0, h1 = barcodes(with_outlier)
+    assert_same(h1, barcodes(points)[1])
+    assert np.sort(h0[:, 1])[-2] == pytest.approx(cdist(points, [[5e4, 0.0]]).min())
 
 
 # ---------------------------------------------------------------- closed forms

@@ -27,20 +27,25 @@ H1 (exact up to ripser's float32 rounding)
     and the triangle ``uvw`` enters at ``r``, so in the complex at scale ``r``
     every cycle through ``uv`` is homologous to one through ``uw + wv``: the
     edges of length ``r`` add no homology class that survives beyond ``r``.
-    Hence every H1 bar of positive length is born at an RNG edge, and no bar is
-    born above ``t_rng``, the longest RNG edge. ripser on the sparse matrix of
-    all edges up to a threshold ``t >= t_rng`` computes the same filtration as
+    Hence every H1 bar of positive length is born at an RNG edge. Counting
+    dimensions, the edges of length ``r`` add at most ``#RNG_r - #merges_r``
+    new classes, and the merges at ``r`` are exactly the EMST edges of length
+    ``r`` (all RNG edges), so no bar is born above ``t_birth``, the longest RNG
+    edge outside the EMST. (An EMST edge only joins components: a far cluster
+    or an outlier block does not push the threshold out to its distance.)
+    ripser on the sparse matrix of all edges up to a threshold
+    ``t >= t_birth`` computes the same filtration as
     the full one up to ``t``: every bar that dies at or below ``t`` is exact,
     and a bar still alive at ``t`` is reported with an infinite death. Since no
     bar is born later, ``t`` is raised until no H1 bar is alive at it (in the
     full filtration every H1 class dies: the complete complex is a simplex).
 
     The first threshold is guessed so that one ripser run usually suffices:
-    the Delaunay triangles with an edge longer than ``t_rng`` form regions; a
-    region closed off by edges of at most ``t_rng`` is a hole whose boundary
-    cycle is filled (by the full simplex on its blocks) once the scale reaches
-    the diameter of the region's blocks. The guess only sets the cost; the
-    stopping rule above sets the answer.
+    the Delaunay triangles with an edge longer than ``t_birth`` form regions; a
+    region closed off by edges of at most ``t_birth`` is a hole whose boundary
+    cycle is filled once the scale admits a triangulated disk on the cycle's
+    blocks (the min-max triangulation of the boundary polygon). The guess only
+    sets the cost; the stopping rule above sets the answer.
 
 Numerics
     The cloud is centred before any distance is taken and all distances are
@@ -149,7 +154,7 @@ def _small(
 
 
 def rips_threshold(points: npt.ArrayLike) -> float:
-    """The length of the longest RNG edge: no Rips H1 bar of positive length is born above it.
+    """The longest RNG edge outside the EMST: no Rips H1 bar of positive length is born above it.
 
     Parameters
     ----------
@@ -158,10 +163,10 @@ def rips_threshold(points: npt.ArrayLike) -> float:
     Returns
     -------
     float
-        0.0 for fewer than two distinct blocks.
+        0.0 when every RNG edge is an EMST edge (then the cloud has no H1 bar).
     """
     cloud = _as_cloud(points)
-    return _graph(np.unique(cloud, axis=0)).t_rng
+    return _graph(np.unique(cloud, axis=0)).t_birth
 
 
 # ---------------------------------------------------------------- internals
@@ -192,7 +197,7 @@ class _Graph:
         self.points: npt.NDArray[np.float64] = np.empty((0, 1))
         self.delaunay: Delaunay | None = None
         self.mst_lengths: npt.NDArray[np.float64] = np.empty(0)
-        self.t_rng = 0.0
+        self.t_birth = 0.0
         self.tree: cKDTree | None = None
 
 
@@ -207,8 +212,7 @@ def _graph(unique: npt.NDArray[np.float64]) -> _Graph:
         gaps = np.diff(np.sort(flat[:, 0]))
         graph.points = flat
         graph.mst_lengths = gaps
-        graph.t_rng = float(gaps.max())
-        return graph
+        return graph  # on a line every RNG edge is an EMST edge: t_birth stays 0
     try:
         tri = Delaunay(flat)
     except QhullError:
@@ -218,10 +222,9 @@ def _graph(unique: npt.NDArray[np.float64]) -> _Graph:
     graph.delaunay = tri
     i, j = _delaunay_edges(tri)
     lengths = np.linalg.norm(flat[i] - flat[j], axis=1)
-    mst = minimum_spanning_tree(coo_matrix((lengths, (i, j)), shape=(m, m))).tocoo()
-    graph.mst_lengths = mst.data
+    graph.mst_lengths, outside = _mst(i, j, lengths, m)
     graph.tree = cKDTree(flat)
-    graph.t_rng = _longest_rng_edge(flat, graph.tree, i, j, lengths)
+    graph.t_birth = _longest_rng_edge(flat, graph.tree, i[outside], j[outside], lengths[outside])
     return graph
 
 
@@ -229,11 +232,20 @@ def _graph_all_pairs(graph: _Graph, unique: npt.NDArray[np.float64]) -> _Graph:
     m = len(unique)
     i, j = np.triu_indices(m, k=1)
     lengths = pdist(unique)
-    mst = minimum_spanning_tree(coo_matrix((lengths, (i, j)), shape=(m, m))).tocoo()
-    graph.mst_lengths = mst.data
+    graph.mst_lengths, outside = _mst(i, j, lengths, m)
     graph.tree = cKDTree(unique)
-    graph.t_rng = _longest_rng_edge(unique, graph.tree, i, j, lengths)
+    graph.t_birth = _longest_rng_edge(unique, graph.tree, i[outside], j[outside], lengths[outside])
     return graph
+
+
+def _mst(
+    i: npt.NDArray[np.intp], j: npt.NDArray[np.intp], lengths: npt.NDArray[np.float64], m: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """EMST edge lengths of a candidate edge list, and which candidates are not in the tree."""
+    tree = minimum_spanning_tree(coo_matrix((lengths, (i, j)), shape=(m, m))).tocoo()
+    key = np.minimum(i, j).astype(np.int64) * m + np.maximum(i, j)
+    tree_key = np.minimum(tree.row, tree.col).astype(np.int64) * m + np.maximum(tree.row, tree.col)
+    return tree.data, ~np.isin(key, tree_key)
 
 
 def _principal_coordinates(unique: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -264,7 +276,7 @@ def _longest_rng_edge(
     j: npt.NDArray[np.intp],
     lengths: npt.NDArray[np.float64],
 ) -> float:
-    """Scan candidate edges from the longest down; the first with an empty open lune wins."""
+    """Scan the edges from the longest down; the first with an empty open lune wins (0.0: none)."""
     order = np.argsort(lengths)[::-1]
     chunk = 256
     for first in range(0, len(order), chunk):
@@ -420,8 +432,10 @@ def _h1(graph: _Graph) -> npt.NDArray[np.float64]:
     m = len(pts)
     # At the bounding box's diagonal every edge is in: the complex is one simplex.
     diameter = float(np.linalg.norm(np.ptp(pts, axis=0)))
-    guess = 0.0 if graph.delaunay is None else _hole_guess(graph, graph.t_rng)
-    t = max(graph.t_rng, guess)
+    if graph.t_birth == 0.0:
+        return np.empty((0, 2), dtype=np.float64)  # no edge can give birth to a class
+    guess = 0.0 if graph.delaunay is None else _hole_guess(graph, graph.t_birth)
+    t = max(graph.t_birth, guess)
     while True:
         t = min(t, diameter)
         # A hair above t: the kd-tree's rounding must not drop the edge that sets t.
