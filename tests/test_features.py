@@ -208,3 +208,27 @@ def test_scaling_by_an_arbitrary_factor() -> None:
 def test_bad_input_is_refused(diagrams: list, kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         features(diagrams, **kwargs)
+
+
+def test_barcode_features_transformer() -> None:
+    from sklearn.base import clone
+    from sklearn.exceptions import NotFittedError
+
+    from gprwarn.topology import BarcodeFeatures
+
+    reference = study_region(seed=5)
+    later = reference * 0.97  # the rock converges on the opening
+    with pytest.raises(NotFittedError):
+        BarcodeFeatures().transform([reference])
+    model = clone(BarcodeFeatures(filter_value=1.0)).fit([reference])
+    assert model.get_params() == {"long_threshold": None, "filter_value": 1.0}
+    assert model.spacing_ == spacing(barcodes(reference)[0])
+    assert model.long_threshold_ == 1.5 * model.spacing_ and model.filter_value_ == 1.0
+    rows = model.transform([reference, later])
+    assert rows.shape == (2, len(FEATURE_NAMES))
+    assert list(model.get_feature_names_out()) == list(FEATURE_NAMES)
+    # Thresholds stay those of the reference: the later cloud's spacing does not move them.
+    expected = features(barcodes(later), long_threshold=model.long_threshold_, filter_value=1.0)
+    np.testing.assert_array_equal(rows[1], [expected[name] for name in FEATURE_NAMES])
+    longest = FEATURE_NAMES.index("h1_longest_length")
+    assert rows[1, longest] == pytest.approx(0.97 * rows[0, longest], rel=1e-6)

@@ -12,6 +12,7 @@ from gprwarn.topology.region import region_cloud, select_region
 __all__ = [
     "EXTRA_NAMES",
     "FEATURE_NAMES",
+    "BarcodeFeatures",
     "barcodes",
     "features",
     "region_cloud",
@@ -19,3 +20,12 @@ __all__ = [
     "select_region",
     "spacing",
 ]
+
+
+def __getattr__(name: str) -> object:
+    # BarcodeFeatures needs scikit-learn; import it only when asked for.
+    if name == "BarcodeFeatures":
+        from gprwarn.topology.estimator import BarcodeFeatures
+
+        return BarcodeFeatures
+    raise AttributeError(f"module 'gprwarn.topology' has no attribute {name!r}")
