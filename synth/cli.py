@@ -77,6 +77,9 @@ def blast(
     def progress(k: int, fraction: float) -> None:
         width = 30
         done = int(fraction * width)
+        if bar_state.get("last") == (k, done):
+            return
+        bar_state["last"] = (k, done)
         sys.stderr.write(f"\rblast {k:2d}/{blasts} [{'#' * done}{'.' * (width - done)}]")
         sys.stderr.flush()
         bar_state["open"] = True

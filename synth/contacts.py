@@ -199,7 +199,11 @@ def pair_forces(
     ny = dy / dist
     dvx = vx[j] - vx[i]
     dvy = vy[j] - vy[i]
-    ri, rj = radius[i], radius[j]
+    # Lever arms to the contact point split the centre distance in the ratio of
+    # the radii, so the pair's forces and torques have zero net moment (angular
+    # momentum is conserved even for a stretched bond).
+    share = dist / (radius[i] + radius[j])
+    ri, rj = radius[i] * share, radius[j] * share
     vn = dvx * nx + dvy * ny
     vt = dvy * nx - dvx * ny - (w[i] * ri + w[j] * rj)
     bonded = pairs.bonded

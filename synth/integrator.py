@@ -115,6 +115,7 @@ class Model:
         self.load_len = np.zeros(0)
         self.pressure: Callable[[float], float] | None = None
         self.local_damping = 0.0
+        self.spin_damping = 0.0  # 1/s, viscous decay rate of spin while settling
         self.t = 0.0
         self.steps = 0
         self.pair_steps = 0
@@ -191,6 +192,21 @@ class Model:
         translation = np.dot(self.mass, self.vx**2 + self.vy**2)
         return float(0.5 * (translation + np.dot(self.inertia, self.w**2)))
 
+    def synchronized_kinetic_energy(self) -> float:
+        """Kinetic energy at the integer time level of the positions.
+
+        Symplectic Euler keeps velocities half a step behind the positions
+        (leapfrog); adding half a step of the current acceleration brings them
+        level, so that kinetic plus strain energy is a conserved quantity to
+        second order in dt.
+        """
+        fx, fy, tq = self._forces(self.pairs.take(np.arange(len(self.pairs))), dt=0.0)
+        h = 0.5 * self.dt
+        vx = self.vx + fx / self.mass * h * self.free_x
+        vy = self.vy + fy / self.mass * h * self.free_y
+        w = self.w + tq / self.inertia * h
+        return float(0.5 * (np.dot(self.mass, vx**2 + vy**2) + np.dot(self.inertia, w**2)))
+
     def strain_energy(self) -> float:
         return strain_energy(self.pairs, self.px, self.py)
 
@@ -205,9 +221,19 @@ class Model:
 
     # ---------------------------------------------------------- integration
 
-    def _forces(self, pairs: Pairs) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray]:
+    def _forces(
+        self, pairs: Pairs, dt: float | None = None
+    ) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray]:
         fx, fy, tq, _ = pair_forces(
-            pairs, self.px, self.py, self.vx, self.vy, self.w, self.r, self.dt, self.n
+            pairs,
+            self.px,
+            self.py,
+            self.vx,
+            self.vy,
+            self.w,
+            self.r,
+            self.dt if dt is None else dt,
+            self.n,
         )
         fx += self.ext_fx - self.dash_x * self.vx
         fy += self.ext_fy - self.dash_y * self.vy
@@ -243,6 +269,10 @@ class Model:
         vx = (vx + fx / m * dt) * fxm
         vy = (vy + fy / m * dt) * fym
         w = w + tq / inertia * dt
+        if self.spin_damping:
+            # A free disk rolls forever on a flat floor (no rolling resistance in the
+            # contact law); decaying its spin lets friction bring rubble to rest.
+            w = w * math.exp(-self.spin_damping * dt)
         if awake is None:
             self.vx, self.vy, self.w = vx, vy, w
             self.px += vx * dt

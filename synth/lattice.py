@@ -66,6 +66,8 @@ def hexagonal_packing(
 
 def joint_cells(scene: Scene, x: npt.NDArray, y: npt.NDArray) -> npt.NDArray[np.int64]:
     """Per point, the slab index in every joint set, shape (points, sets)."""
+    if not scene.joint_sets:
+        return np.zeros((len(x), 1), dtype=np.int64)
     return np.stack([s.cell(x, y) for s in scene.joint_sets], axis=1)
 
 

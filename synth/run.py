@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
+import numpy.typing as npt
+
 from gprwarn.survey import Survey
 from synth.output import epochs_to_survey
 from synth.scene import Scene
@@ -73,3 +76,35 @@ def simulate(
         seed=config.seed,
         attrs=attrs,
     )
+
+
+def study_trend(crown: npt.ArrayLike, *, onset: tuple[int, int] = (5, 8)) -> dict[str, bool]:
+    """Whether a crown-displacement series (blast 0..N) has the study's shape.
+
+    The documented criterion (docs/SIMULATOR.md), each a named check:
+
+    - ``monotonic``: no epoch falls more than 2 % of the final value below the
+      one before (rubble may shuffle; the trend may not reverse);
+    - ``creep``: the mean increment over blasts 1-4 is under a quarter of the
+      mean increment over the later blasts;
+    - ``jump``: some blast in ``onset`` (5-8) adds at least 5 times the mean
+      early increment;
+    - ``growth``: after the jump the displacement keeps growing by at least as
+      much again as the jump added.
+
+    The study's own Table 5 passes all four (tested).
+    """
+    c = np.asarray(crown, dtype=np.float64)
+    if len(c) < 9:
+        raise ValueError("the study's shape needs blasts 0 to at least 8")
+    inc = np.diff(c)
+    early = max(float(inc[:4].mean()), 1e-12)
+    late = float(inc[4:].mean())
+    lo, hi = onset
+    k = lo - 1 + int(np.argmax(inc[lo - 1 : hi]))
+    return {
+        "monotonic": bool((inc >= -0.02 * abs(c[-1])).all()),
+        "creep": early < 0.25 * late,
+        "jump": bool(inc[k] >= 5 * early),
+        "growth": bool(c[-1] - c[k + 1] >= inc[k]),
+    }

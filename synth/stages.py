@@ -21,7 +21,7 @@ from synth.lattice import Packing, build_packing
 from synth.scene import Scene
 
 #: Calibration of the study's peak load for our bonded-disk rock (docs/SIMULATOR.md).
-DEFAULT_CALIBRATION = 0.02
+DEFAULT_CALIBRATION = 0.009
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,9 @@ class RunConfig:
         The blast load; ``pulse.calibration`` scales the study's peak.
     local_damping
         Cundall local damping while settling (gravity, excavation, after blasts).
+    spin_damping
+        Viscous decay rate (1/s) of disk spin while settling, standing in for
+        rolling resistance so loose rubble comes to rest.
     dynamic_damping
         Cundall local damping during a blast's dynamic window (0: the wave
         travels undamped; energy leaves through the dashpots).
@@ -53,6 +56,7 @@ class RunConfig:
     pulse: Pulse = field(default_factory=lambda: Pulse(calibration=DEFAULT_CALIBRATION))
     seed: int = 0
     local_damping: float = 0.7
+    spin_damping: float = 20.0
     dynamic_damping: float = 0.0
     damping_ratio: float = 0.05
     dt_safety: float = 0.5
@@ -180,6 +184,7 @@ class Simulation:
     def _settle(self, cap: float, what: str, progress: Callable[[float], None] | None) -> None:
         m = self.model
         m.local_damping = self.config.local_damping
+        m.spin_damping = self.config.spin_damping
         ke_tol = self._ke_tol()
         t0 = m.t
 
@@ -189,6 +194,7 @@ class Simulation:
             return model.kinetic_energy() < ke_tol and model.t - t0 > 20 * model.dt
 
         m.run(cap, sleep=True, stop=stop, what=what)
+        m.spin_damping = 0.0
 
     def prepare(self) -> Epoch:
         """Gravity equilibrium on rollers, then the excavation; returns epoch 0."""

@@ -1,0 +1,309 @@
+"""Campaigns: many blast sequences (and quiet sites) with varied rock, load and survey.
+
+A campaign is a directory of survey files, one per sequence, named
+``seq0000.nc`` (blast sequences) and ``quiet0000.nc`` (quiet sites: the settled
+rock surveyed again and again, noise only). Each sequence's parameters are
+drawn from the campaign seed and the sequence's index alone, so a sequence is
+the same whatever else the campaign holds, and a rerun skips files already
+written (the survey writer replaces a file atomically, so a file that exists is
+complete).
+
+Parameter ranges (:data:`RANGES`) and why:
+
+=================  ===================  ==================================================
+parameter          range                why
+=================  ===================  ==================================================
+peak_factor        0.4 - 1.3 x study    from sites that barely crack to fast collapse
+joint_spacing      4.0 - 6.0 m          the study's 5 m mosaic, +-20 %
+dip_1              40 - 60 deg          the study's 50 deg set, +-10 deg
+dip_2              90 - 110 deg         the study's 100 deg set, +-10 deg
+cover              12 - 20 m            the study's 16 m crown depth, +-25 %
+particle_radius    1.15 - 1.45 m        around the coarse preset (1.25 m): the resolution
+                                        a 2-core campaign can afford
+noise              0.005 - 0.05 m       GPR centroid uncertainty, log-uniform
+missing            0 - 0.08             fraction of blocks the survey fails to detect
+=================  ===================  ==================================================
+
+Held-out parameter values: every range is cut into :data:`BINS` equal bins; a
+``train`` campaign draws each parameter from the even bins, a ``test`` campaign
+from the odd ones, so no evaluated sequence shares a parameter value with a
+training one (and ``test`` campaigns should use another ``--seed`` too).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+#: parameter -> (low, high, log-uniform?)
+RANGES: dict[str, tuple[float, float, bool]] = {
+    "peak_factor": (0.4, 1.3, False),
+    "joint_spacing": (4.0, 6.0, False),
+    "dip_1": (40.0, 60.0, False),
+    "dip_2": (90.0, 110.0, False),
+    "cover": (12.0, 20.0, False),
+    "particle_radius": (1.15, 1.45, False),
+    "noise": (0.005, 0.05, True),
+    "missing": (0.0, 0.08, False),
+}
+
+#: Bins each range is cut into for the train/test split of parameter values.
+BINS = 6
+
+SPLITS = ("train", "test")
+
+_SPLIT_SALT = {"train": 0, "test": 1}
+
+
+@dataclass(frozen=True)
+class SequenceSpec:
+    """Everything that defines one sequence of a campaign."""
+
+    name: str
+    index: int
+    quiet: bool
+    seed: int
+    blasts: int
+    epochs: int
+    split: str
+    peak_factor: float
+    joint_spacing: float
+    dip_1: float
+    dip_2: float
+    cover: float
+    particle_radius: float
+    noise: float
+    missing: float
+
+    def attrs(self) -> dict[str, Any]:
+        """Global attributes recording the spec in the survey file."""
+        out: dict[str, Any] = {}
+        for key, value in dataclasses.asdict(self).items():
+            out[f"campaign_{key}"] = int(value) if isinstance(value, bool) else value
+        return out
+
+
+def _draw(rng: np.random.Generator, name: str, split: str) -> float:
+    low, high, log = RANGES[name]
+    if high == low:
+        return low
+    start = _SPLIT_SALT[split]
+    # Even bins for train, odd for test: the split's values never meet.
+    b = start + 2 * int(rng.integers(0, (BINS - start + 1) // 2))
+    u = (b + rng.uniform()) / BINS
+    if log:
+        return float(math.exp(math.log(low) + u * (math.log(high) - math.log(low))))
+    return float(low + u * (high - low))
+
+
+def plan(
+    sequences: int,
+    *,
+    seed: int,
+    blasts: int = 12,
+    quiet_fraction: float = 0.25,
+    quiet_epochs: int | None = None,
+    split: str = "train",
+) -> list[SequenceSpec]:
+    """The specs of a campaign's sequences, deterministic in ``seed`` and ``split``.
+
+    Parameters
+    ----------
+    sequences
+        Total number of sequences (blast and quiet).
+    blasts
+        Blasts per blast sequence (epochs = blasts + 1).
+    quiet_fraction
+        Share of the sequences that are quiet sites; their index comes after
+        the blast sequences'.
+    quiet_epochs
+        Epochs of a quiet site; default ``blasts + 1``.
+    split
+        ``"train"`` or ``"test"``: which bins of every range to draw from.
+    """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if sequences < 0 or blasts < 0:
+        raise ValueError("sequences and blasts must be >= 0")
+    if not 0.0 <= quiet_fraction <= 1.0:
+        raise ValueError(f"quiet_fraction must be in [0, 1], got {quiet_fraction}")
+    n_quiet = round(quiet_fraction * sequences)
+    n_blast = sequences - n_quiet
+    specs = []
+    for i in range(sequences):
+        quiet = i >= n_blast
+        # One stream per (campaign seed, split, sequence): a spec never depends on the others.
+        rng = np.random.default_rng([seed, _SPLIT_SALT[split], i])
+        values = {name: _draw(rng, name, split) for name in RANGES}
+        k = i - n_blast if quiet else i
+        specs.append(
+            SequenceSpec(
+                name=f"{'quiet' if quiet else 'seq'}{k:04d}",
+                index=i,
+                quiet=quiet,
+                seed=int(rng.integers(0, 2**31 - 1)),
+                blasts=0 if quiet else blasts,
+                epochs=(quiet_epochs or blasts + 1) if quiet else blasts + 1,
+                split=split,
+                **values,
+            )
+        )
+    return specs
+
+
+def run_sequence(spec: SequenceSpec, out_dir: str | os.PathLike[str]) -> str:
+    """Simulate one sequence and write ``out_dir/<name>.nc``; returns the path."""
+    from synth.blast import STUDY_PEAK_PRESSURE, Pulse
+    from synth.output import write
+    from synth.run import simulate
+    from synth.scene import JointSet, preset
+    from synth.stages import DEFAULT_CALIBRATION, RunConfig
+
+    scene = preset("coarse").with_(
+        particle_radius=spec.particle_radius,
+        cover=spec.cover,
+        joint_sets=(
+            JointSet(spec.dip_1, spacing=spec.joint_spacing),
+            JointSet(spec.dip_2, spacing=spec.joint_spacing),
+        ),
+    )
+    config = RunConfig(
+        blasts=spec.blasts,
+        pulse=Pulse(peak=STUDY_PEAK_PRESSURE * spec.peak_factor, calibration=DEFAULT_CALIBRATION),
+        seed=spec.seed,
+    )
+    survey = simulate(
+        scene,
+        config,
+        epochs=spec.epochs if spec.quiet else None,
+        site_id=f"campaign-{spec.split}-{spec.name}-{spec.seed}",
+        noise=spec.noise,
+        missing_fraction=spec.missing,
+    )
+    survey.attrs.update(spec.attrs())
+    path = Path(out_dir) / f"{spec.name}.nc"
+    write(survey, path)
+    return str(path)
+
+
+def _run_one(spec: SequenceSpec, out_dir: str) -> tuple[str, str | None, float]:
+    start = time.perf_counter()
+    try:
+        run_sequence(spec, out_dir)
+    except Exception as exc:  # one failed sequence must not stop a campaign
+        return spec.name, f"{type(exc).__name__}: {exc}", time.perf_counter() - start
+    return spec.name, None, time.perf_counter() - start
+
+
+def run_campaign(
+    specs: list[SequenceSpec],
+    out_dir: str | os.PathLike[str],
+    *,
+    jobs: int = 1,
+    on_done: Callable[[str, str | None, float, int, int], None] | None = None,
+) -> dict[str, str]:
+    """Run the sequences not yet written to ``out_dir``, over ``jobs`` processes.
+
+    Writes ``out_dir/campaign.json`` with every spec first. Returns the failed
+    sequences (name -> error); the others are written.
+
+    ``on_done(name, error, seconds, done, total)`` is called as each completes.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = {"format": "synth.campaign", "ranges": RANGES, "bins": BINS}
+    manifest["sequences"] = [dataclasses.asdict(s) for s in specs]
+    tmp = out / ".campaign.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=1))
+    os.replace(tmp, out / "campaign.json")
+    todo = [s for s in specs if not (out / f"{s.name}.nc").exists()]
+    failed: dict[str, str] = {}
+    total = len(todo)
+    if not todo:
+        return failed
+
+    def done(result: tuple[str, str | None, float], count: int) -> None:
+        name, error, seconds = result
+        if error is not None:
+            failed[name] = error
+        if on_done is not None:
+            on_done(name, error, seconds, count, total)
+
+    if jobs <= 1:
+        for count, spec in enumerate(todo, 1):
+            done(_run_one(spec, str(out)), count)
+        return failed
+
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # netCDF/HDF5 is not thread-safe and a forked copy may hold its state: fresh processes.
+    context = multiprocessing.get_context("forkserver")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures = [pool.submit(_run_one, spec, str(out)) for spec in todo]
+        for count, future in enumerate(as_completed(futures), 1):
+            done(future.result(), count)
+    return failed
+
+
+def progress_line(name: str, error: str | None, seconds: float, done: int, total: int) -> None:
+    """A progress bar on stderr, one line per sequence."""
+    width = 30
+    filled = int(width * done / max(total, 1))
+    status = "FAILED " + error if error else f"{seconds:.0f} s"
+    sys.stderr.write(f"[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {name}: {status}\n")
+    sys.stderr.flush()
+
+
+@click.command()
+@click.option("--sequences", type=click.IntRange(min=1), required=True, help="Sequences in all.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Campaign seed.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True)
+@click.option("--blasts", type=click.IntRange(min=1), default=12, show_default=True)
+@click.option("--quiet-fraction", type=click.FloatRange(0, 1), default=0.25, show_default=True)
+@click.option("--quiet-epochs", type=click.IntRange(min=1), default=None, help="Default blasts+1.")
+@click.option("--split", type=click.Choice(SPLITS), default="train", show_default=True)
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
+def campaign(
+    sequences: int,
+    seed: int,
+    out: Path,
+    blasts: int,
+    quiet_fraction: float,
+    quiet_epochs: int | None,
+    split: str,
+    jobs: int,
+) -> None:
+    """Simulate a campaign of varied blast sequences and quiet sites (resumable)."""
+    specs = plan(
+        sequences,
+        seed=seed,
+        blasts=blasts,
+        quiet_fraction=quiet_fraction,
+        quiet_epochs=quiet_epochs,
+        split=split,
+    )
+    skipped = sum((out / f"{s.name}.nc").exists() for s in specs)
+    if skipped:
+        click.echo(f"{skipped} of {len(specs)} sequences already in {out}, skipped")
+    failed = run_campaign(specs, out, jobs=jobs, on_done=progress_line)
+    for name, error in sorted(failed.items()):
+        click.echo(f"FAILED {name}: {error}", err=True)
+    click.echo(f"{len(specs) - len(failed)} of {len(specs)} sequences in {out}")
+    if failed:
+        raise SystemExit(1)
+
+
+if __name__ == "__main__":
+    campaign()

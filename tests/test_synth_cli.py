@@ -1,0 +1,79 @@
+"""``python -m synth blast``: arguments, output file, errors."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from gprwarn.survey import read_survey
+from synth.cli import main
+
+
+def test_quiet_site_writes_noise_only_epochs(tmp_path):
+    out = tmp_path / "quiet.nc"
+    result = CliRunner().invoke(
+        main,
+        [
+            "blast",
+            "--preset",
+            "coarse",
+            "--blasts",
+            "0",
+            "--epochs",
+            "3",
+            "--seed",
+            "4",
+            "--noise",
+            "0.05",
+            "--site-id",
+            "quiet",
+            "--out",
+            str(out),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "epoch  0: crown displacement" in result.output
+    s = read_survey(out)
+    assert s.site_id == "quiet" and s.n_epochs == 3 and (s.events == 0).all()
+    assert s.position_sigma == 0.05
+    # Same rock every epoch: the epochs differ by noise only (sqrt(2) sigma per coordinate).
+    diff = s.positions[1] - s.positions[0]
+    assert np.nanstd(diff) == pytest.approx(0.05 * np.sqrt(2), rel=0.15)
+    assert (s.truth["truth_crown_displacement"] == s.truth["truth_crown_displacement"][0]).all()
+
+
+def test_bad_arguments_exit_non_zero_and_write_nothing(tmp_path):
+    out = tmp_path / "x.nc"
+    runner = CliRunner()
+    bad = [
+        ["blast", "--preset", "fine", "--out", str(out)],
+        ["blast", "--blasts", "2", "--epochs", "3", "--out", str(out)],
+        ["blast", "--noise", "-1", "--out", str(out)],
+        ["blast", "--missing", "1.0", "--out", str(out)],
+        ["blast", "--blasts", "-1", "--out", str(out)],
+    ]
+    for args in bad:
+        result = runner.invoke(main, args)
+        assert result.exit_code == 2, (args, result.output)
+    assert not out.exists()
+
+
+def test_module_entry_point_help():
+    result = subprocess.run(
+        [sys.executable, "-m", "synth", "blast", "--help"], capture_output=True, text=True
+    )
+    assert result.returncode == 0
+    for option in (
+        "--preset",
+        "--blasts",
+        "--epochs",
+        "--seed",
+        "--peak-pressure",
+        "--noise",
+        "--site-id",
+        "--out",
+        "--calibration",
+    ):
+        assert option in result.stdout

@@ -1,0 +1,154 @@
+"""The pair force law: springs, dashpots, friction, bond strength; the time-step bound."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import eigh
+
+from synth.contacts import (
+    Bonds,
+    ContactLaw,
+    build_pairs,
+    critical_time_step,
+    gershgorin_omega2,
+    pair_forces,
+)
+from synth.integrator import Model
+
+KN = 1.0e9
+
+
+def law(zeta=0.0, mu=0.5):
+    return ContactLaw(KN, 0.25 * KN, mu, KN, 0.25 * KN, mu, damping_ratio=zeta)
+
+
+def no_bonds():
+    z = np.zeros(0, dtype=np.int64)
+    f = np.zeros(0)
+    return Bonds(z, z, f, f, f, f, f, f)
+
+
+def one_bond(tension=1e5, cohesion=1e5, rest=2.0):
+    i, j = np.array([0]), np.array([1])
+    return Bonds(
+        i,
+        j,
+        np.array([KN]),
+        np.array([0.25 * KN]),
+        np.array([tension]),
+        np.array([cohesion]),
+        np.array([math.tan(math.radians(30))]),
+        np.array([rest]),
+    )
+
+
+def two_disks(bonds, gap=0.0, zeta=0.0):
+    return Model(np.array([0.0, 2.0 + gap]), np.array([0.0, 0.0]), 1.0, 2500.0, bonds, law(zeta))
+
+
+@pytest.mark.parametrize("zeta", [0.0, 0.05, 0.2, 0.5])
+def test_two_disk_collision_restitution_is_analytic(zeta):
+    m = two_disks(no_bonds(), gap=0.01, zeta=zeta)
+    m.dt = m.dt / 100  # ~300 steps per contact: the analytic value is for continuous time
+    v0 = 1.0
+    m.vx[:] = [v0, -v0]
+    m.run(0.02)
+    rel = m.vx[1] - m.vx[0]
+    expected = math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    # Symplectic Euler with an explicit dashpot is first order: 1 % at ~300 steps per contact.
+    assert rel / (2 * v0) == pytest.approx(expected, rel=1e-2)
+    # Linear momentum is untouched by the collision.
+    assert m.momentum()[0] == pytest.approx(0.0, abs=1e-9 * m.mass[0])
+
+
+def test_newtons_third_law_and_zero_net_moment():
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(0, 6, 12), rng.uniform(0, 6, 12)
+    m = Model(x, y, rng.uniform(0.8, 1.2, 12), 2500.0, no_bonds(), law(0.1))
+    m.vx, m.vy, m.w = rng.normal(size=12), rng.normal(size=12), rng.normal(size=12)
+    m.pairs.fs = rng.normal(size=len(m.pairs)) * 1e5
+    fx, fy, tq, _ = pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 1e-4, 12)
+    scale = np.abs(fx).max()
+    assert fx.sum() == pytest.approx(0.0, abs=1e-9 * scale)
+    assert fy.sum() == pytest.approx(0.0, abs=1e-9 * scale)
+    moment = np.sum(m.px * fy - m.py * fx) + tq.sum()
+    assert moment == pytest.approx(0.0, abs=1e-9 * scale * 6)
+
+
+def test_bond_breaks_in_tension_at_its_strength_and_never_heals():
+    m = two_disks(one_bond(tension=1e5))
+    stretch = 1e5 / KN
+    m.px[1] = 2.0 + 0.99 * stretch
+    pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert m.pairs.bonded.all()
+    m.px[1] = 2.0 + 1.01 * stretch
+    _, _, _, broke = pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert list(broke) == [0] and not m.pairs.bonded.any()
+    m.sync_bonds()
+    assert not m.bonds.intact.any()
+    # Pushed back into contact it is a frictional contact, not a bond.
+    m.px[1] = 2.0 - 1e-4
+    m.pairs = m._rebuild(m.pairs)
+    fx, _, _, _ = pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert not m.pairs.bonded.any() and fx[1] == pytest.approx(KN * 1e-4)
+    m.px[1] = 2.0 + 0.5 * stretch
+    fx, _, _, _ = pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert fx[1] == 0.0  # no tension any more
+
+
+def test_bond_shear_strength_is_mohr_coulomb():
+    cohesion, tan_phi = 1e5, math.tan(math.radians(30))
+    m = two_disks(one_bond(tension=1e9, cohesion=cohesion))
+    compress = 2e5 / KN
+    m.px[1] = 2.0 - compress  # normal force 2e5 N
+    limit = cohesion + 2e5 * tan_phi
+    m.pairs.fs[:] = 0.999 * limit
+    pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert m.pairs.bonded.all()
+    m.pairs.fs[:] = 1.001 * limit
+    pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert not m.pairs.bonded.any()
+    # What is left is Coulomb friction: |fs| capped at fn tan(phi).
+    assert abs(m.pairs.fs[0]) == pytest.approx(2e5 * tan_phi)
+
+
+def test_neighbour_list_keeps_state_by_pair_key():
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(0, 10, 30), rng.uniform(0, 10, 30)
+    m = Model(x, y, 1.0, 2500.0, no_bonds(), law())
+    m.pairs.fs = np.arange(len(m.pairs), dtype=float)
+    keys = m.pairs.i * 30 + m.pairs.j
+    rebuilt = build_pairs(m.px, m.py, m.r, m.mass, m.group, m.bonds, m.law, m.skin, m.pairs)
+    assert np.array_equal(rebuilt.i * 30 + rebuilt.j, keys)
+    assert np.array_equal(rebuilt.fs, m.pairs.fs)
+    # Brute force: the list holds every pair within 2 r + skin.
+    d = np.hypot(x[:, None] - x[None], y[:, None] - y[None])
+    ii, jj = np.nonzero(np.triu(d < 2.0 + m.skin, 1))
+    assert set(zip(ii, jj, strict=True)) == set(zip(rebuilt.i, rebuilt.j, strict=True))
+
+
+def test_gershgorin_bounds_the_true_highest_frequency():
+    # Dense eigenvalues of the assembled mass-normalised stiffness of a small bonded patch.
+    from synth.lattice import build_packing
+    from synth.scene import Scene
+    from synth.stages import contact_law, make_bonds
+
+    s = Scene(width=8, height=7, particle_radius=1.0, strength_cv=0.0, gravity=0.0)
+    p = build_packing(s, np.random.default_rng(0))
+    m = Model(p.x, p.y, p.radius, s.disk_density(), make_bonds(s, p), contact_law(s, 0.0), p.block)
+    n = m.n
+    k = np.zeros((3 * n, 3 * n))
+    for i, j, kn, ks in zip(m.pairs.i, m.pairs.j, m.pairs.kn, m.pairs.ks, strict=True):
+        dx, dy = m.px[j] - m.px[i], m.py[j] - m.py[i]
+        d = math.hypot(dx, dy)
+        nx, ny = dx / d, dy / d
+        idx = [3 * i, 3 * i + 1, 3 * i + 2, 3 * j, 3 * j + 1, 3 * j + 2]
+        a_n = np.array([-nx, -ny, 0, nx, ny, 0])
+        a_s = np.array([ny, -nx, -m.r[i], -ny, nx, -m.r[j]])
+        k[np.ix_(idx, idx)] += kn * np.outer(a_n, a_n) + ks * np.outer(a_s, a_s)
+    mass = np.repeat(np.c_[m.mass, m.mass, m.inertia], 1, axis=0).reshape(-1)
+    omega2_true = eigh(k, np.diag(mass), eigvals_only=True).max()
+    bound = gershgorin_omega2(m.pairs, m.px, m.py, m.r, m.mass, m.inertia, n)
+    assert omega2_true <= bound <= 4 * omega2_true
+    assert critical_time_step(bound) == pytest.approx(2 / math.sqrt(bound))
