@@ -296,3 +296,51 @@ def test_blocks_lost_after_an_alarm_do_not_lower_it(tmp_path):
     for s in summaries[-2:]:
         assert Level(s.level) == Level.CRITICAL
         assert s.findings[0]["rule"] == "coverage" and "held" in s.findings[0]["reason"]
+
+
+# ---------------------------------------------------------------- the simulator's samples
+
+SAMPLES = Path(__file__).resolve().parents[1] / "samples"
+
+
+def test_quiet_sample_never_leaves_ok(tmp_path):
+    results = ingest_paths(tmp_path / "db.sqlite", [SAMPLES / "quiet20.nc"])  # as shipped
+    assert [r.status for r in results] == [STORED]
+    with open_store(tmp_path / "db.sqlite") as store:
+        (site_id,) = store.site_ids()
+        levels = _levels(store, site_id)
+    assert len(levels) == 20 and set(levels) == {Level.OK}
+
+
+@pytest.mark.slow
+def test_quiet_simulated_site_never_leaves_ok_over_50_epochs(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "quiet50.nc"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "synth",
+            "blast",
+            "--preset",
+            "coarse",
+            "--blasts",
+            "0",
+            "--epochs",
+            "50",
+            "--seed",
+            "3",
+            "--site-id",
+            "quiet50",
+            "--out",
+            str(out),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    with open_store(tmp_path / "db.sqlite") as store:
+        assert ingest_file(store, out).status == STORED
+        levels = _levels(store, "quiet50")
+    assert len(levels) == 50 and set(levels) == {Level.OK}
