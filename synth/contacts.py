@@ -83,6 +83,8 @@ class Pairs:
     tan_phi: npt.NDArray[np.float64]
     rest: npt.NDArray[np.float64]
     fs: npt.NDArray[np.float64]  # shear force, along t = (-n_y, n_x)
+    arm_i: npt.NDArray[np.float64]  # r_i / (r_i + r_j): lever arm per unit centre distance
+    arm_j: npt.NDArray[np.float64]
     peak: npt.NDArray[np.float64] | None = None  # highest bond utilisation, when tracked
 
     def __len__(self) -> int:
@@ -99,6 +101,8 @@ class Pairs:
         self.kn[idx] = sub.kn
         self.ks[idx] = sub.ks
         self.tan_phi[idx] = sub.tan_phi
+        self.cohesion[idx] = sub.cohesion
+        self.tension[idx] = sub.tension
         if self.peak is not None and sub.peak is not None:
             self.peak[idx] = sub.peak
 
@@ -167,7 +171,23 @@ def build_pairs(
         at = np.minimum(at, len(old_keys) - 1)
         hit = old_keys[at] == keys
         fs[hit] = old.fs[at[hit]]
-    return Pairs(i, j, bond, bonded, kn, ks, cn, tension, cohesion, tan_phi, rest, fs)
+    rsum = radius[i] + radius[j]
+    return Pairs(
+        i,
+        j,
+        bond,
+        bonded,
+        kn,
+        ks,
+        cn,
+        tension,
+        cohesion,
+        tan_phi,
+        rest,
+        fs,
+        radius[i] / rsum,
+        radius[j] / rsum,
+    )
 
 
 def pair_forces(
@@ -191,30 +211,51 @@ def pair_forces(
     """
     if len(pairs) == 0:
         return np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(0, dtype=np.int64)
+    take = np.take
     i, j = pairs.i, pairs.j
-    dx = px[j] - px[i]
-    dy = py[j] - py[i]
+    dx = take(px, j)
+    dx -= take(px, i)
+    dy = take(py, j)
+    dy -= take(py, i)
     dist = np.sqrt(dx * dx + dy * dy)
-    nx = dx / dist
-    ny = dy / dist
-    dvx = vx[j] - vx[i]
-    dvy = vy[j] - vy[i]
+    nx = dx
+    nx /= dist
+    ny = dy
+    ny /= dist
+    dvx = take(vx, j)
+    dvx -= take(vx, i)
+    dvy = take(vy, j)
+    dvy -= take(vy, i)
     # Lever arms to the contact point split the centre distance in the ratio of
     # the radii, so the pair's forces and torques have zero net moment (angular
     # momentum is conserved even for a stretched bond).
-    share = dist / (radius[i] + radius[j])
-    ri, rj = radius[i] * share, radius[j] * share
-    vn = dvx * nx + dvy * ny
-    vt = dvy * nx - dvx * ny - (w[i] * ri + w[j] * rj)
+    ri = pairs.arm_i * dist
+    rj = pairs.arm_j * dist
+    vn = dvx * nx
+    vn += dvy * ny
+    vt = dvy * nx
+    vt -= dvx * ny
+    vt -= take(w, i) * ri
+    vt -= take(w, j) * rj
     bonded = pairs.bonded
     gap = pairs.rest - dist  # > 0: compressed
-    touching = bonded | (gap > 0)
-    fn = pairs.kn * gap - pairs.cn * vn
-    fn = np.where(touching, fn, 0.0)
-    fs = np.where(touching, pairs.fs - pairs.ks * vt * dt, 0.0)
+    touching = gap > 0
+    touching |= bonded
+    fn = pairs.kn * gap
+    fn -= pairs.cn * vn
+    fn *= touching
+    vt *= pairs.ks
+    vt *= dt
+    fs = pairs.fs - vt
+    fs *= touching
     comp = np.maximum(fn, 0.0)
-    shear_limit = pairs.cohesion + comp * pairs.tan_phi
-    broke = np.flatnonzero(bonded & ((-fn > pairs.tension) | (np.abs(fs) > shear_limit)))
+    # Contacts have zero cohesion, so this is also their Coulomb limit.
+    shear_limit = comp * pairs.tan_phi
+    shear_limit += pairs.cohesion
+    over = np.abs(fs) > shear_limit
+    over |= -fn > pairs.tension
+    over &= bonded
+    broke = np.flatnonzero(over)
     if pairs.peak is not None:
         # Utilisation of each bond's strength (1 = failure), for the blast-damage rule.
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -224,17 +265,28 @@ def pair_forces(
         np.maximum(pairs.peak, np.nan_to_num(u, nan=0.0, posinf=1.0), out=pairs.peak)
     if broke.size:
         bonded[broke] = False
-        # A broken bond leaves a contact: it holds no tension from now on.
-        fn[broke] = np.where(gap[broke] > 0, fn[broke], 0.0)
-        comp[broke] = np.maximum(fn[broke], 0.0)
-    limit = comp * pairs.tan_phi
-    fs = np.where(bonded, fs, np.clip(fs, -limit, limit))
+        # A broken bond leaves a frictional contact: no tension, no cohesion.
+        fn_b = np.where(gap[broke] > 0, fn[broke], 0.0)
+        fn[broke] = fn_b
+        shear_limit[broke] = np.maximum(fn_b, 0.0) * pairs.tan_phi[broke]
+        pairs.cohesion[broke] = 0.0
+        pairs.tension[broke] = 0.0
+    # Intact bonds are inside their limit (else they broke): one clip serves all.
+    np.clip(fs, -shear_limit, shear_limit, out=fs)
     pairs.fs = fs
-    fx_p = fn * nx - fs * ny
-    fy_p = fn * ny + fs * nx
-    fx = np.bincount(j, fx_p, n) - np.bincount(i, fx_p, n)
-    fy = np.bincount(j, fy_p, n) - np.bincount(i, fy_p, n)
-    tq = -(np.bincount(i, fs * ri, n) + np.bincount(j, fs * rj, n))
+    fx_p = fn * nx
+    fx_p -= fs * ny
+    fy_p = fn * ny
+    fy_p += fs * nx
+    fx = np.bincount(j, fx_p, n)
+    fx -= np.bincount(i, fx_p, n)
+    fy = np.bincount(j, fy_p, n)
+    fy -= np.bincount(i, fy_p, n)
+    ri *= fs
+    rj *= fs
+    tq = np.bincount(i, ri, n)
+    tq += np.bincount(j, rj, n)
+    np.negative(tq, out=tq)
     return fx, fy, tq, broke
 
 
