@@ -1,0 +1,120 @@
+"""``gprwarn train`` and ``gprwarn evaluate``: the learned warning model on labelled surveys."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+
+def _sequences(paths: tuple[str, ...], jobs: int) -> Any:
+    from gprwarn.learn.inputs import load_sequences
+
+    try:
+        return load_sequences(list(paths), jobs=jobs)
+    except ValueError as exc:
+        click.echo(f"REJECTED {exc}", err=True)
+        raise SystemExit(1) from None
+
+
+@click.command()
+@click.argument("paths", nargs=-1, required=True)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="Model file to write (JSON).",
+)
+@click.option("--name", default="model", show_default=True, help="Rule name of its findings.")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
+def train(paths: tuple[str, ...], output: Path, name: str, jobs: int) -> None:
+    """Train the learned warning model on labelled survey files (campaigns) in PATHS.
+
+    Labels come from the files' ground truth (truth_crown_displacement and
+    truth_broken_fraction, or a user-given truth_state), as gprwarn.learn.labels defines.
+    """
+    from gprwarn.learn.labels import LabelError
+    from gprwarn.learn.model import save_learned_model
+    from gprwarn.learn.model import train as fit
+
+    sequences = _sequences(paths, jobs)
+    try:
+        model = fit(sequences, name=name)
+    except (LabelError, ValueError) as exc:
+        click.echo(f"cannot train: {exc}", err=True)
+        raise SystemExit(1) from None
+    save_learned_model(model, output)
+    info = model.info
+    states = ", ".join(f"{k} {v}" for k, v in info["epochs_per_state"].items())
+    click.echo(
+        f"wrote {output}: {info['sequences']} sequences, {info['epochs']} epochs ({states}); "
+        f"gamma {info['gamma']:.3g}, sigma {info['sigma']:.3g}, "
+        f"leave-one-out error {info['loo_error']:.1%}"
+    )
+
+
+@click.command()
+@click.argument("paths", nargs=-1, required=True)
+@click.option(
+    "--model",
+    "model_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Model file (default: the shipped model).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
+def evaluate(paths: tuple[str, ...], model_path: str | None, as_json: bool, jobs: int) -> None:
+    """Score the learned model and two simple alarms on labelled survey files in PATHS.
+
+    Prints the per-epoch confusion tables, the detection of collapse-imminent
+    epochs, false alarms on quiet sequences, and lead times (docs/EVALUATION.md).
+    """
+    from gprwarn.learn import evaluate as ev
+    from gprwarn.learn.labels import LabelError
+    from gprwarn.learn.model import LearnedModelError, load_learned_model
+    from gprwarn.learn.rule import default_model_path
+    from gprwarn.lssvm import ModelFileError
+
+    path = model_path or str(default_model_path())
+    try:
+        model = load_learned_model(path)
+    except (LearnedModelError, ModelFileError) as exc:
+        click.echo(f"INVALID {exc}", err=True)
+        raise SystemExit(1) from None
+    sequences = _sequences(paths, jobs)
+    try:
+        result = ev.evaluate_sequences(model, sequences)
+    except LabelError as exc:
+        click.echo(f"cannot evaluate: {exc}", err=True)
+        raise SystemExit(1) from None
+    if as_json:
+        data = ev.to_dict(result)
+        click.echo(json.dumps(_jsonable(data), indent=2, allow_nan=False))
+        return
+    out = sys.stdout
+    out.write(
+        f"{len(result.sequences)} sequences: {len(result.collapsing)} collapsing, "
+        f"{len(result.quiet)} quiet; model {path}\n\n"
+    )
+    out.write(ev.summary_table(result) + "\n\n")
+    for name in ev.METHODS:
+        out.write(
+            f"{name}: true state against level\n{ev.confusion_table(result.scores[name])}\n\n"
+        )
+    out.write("lead times (epochs before collapse)\n" + ev.lead_table(result) + "\n")
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -1,0 +1,385 @@
+"""Skill of the learned warning against two simple alarms, on labelled sequences.
+
+Every method gives each epoch a level (OK, WARNING, CRITICAL); the scores are:
+
+- the **confusion table** of true damage state (:mod:`gprwarn.learn.labels`)
+  against level, per epoch (for the model, WARNING is its "damaged" and
+  CRITICAL its "collapse imminent", so the table is its confusion matrix);
+- **detection**: the share of collapse-imminent epochs given CRITICAL, and
+  given any alarm (WARNING or CRITICAL);
+- **false alarms**: the share of the quiet sequences' epochs (the reference
+  epoch left out: every method is 0 there by construction) given any alarm;
+- **lead time** per collapsing sequence: the collapse epoch
+  (:func:`gprwarn.learn.labels.collapse_from_truth`) minus the first epoch after
+  the reference with an alarm (first WARNING-or-CRITICAL, and first CRITICAL);
+  positive means warned before the crown passed the collapse definition;
+  ``None`` when the method never alarmed.
+
+Methods:
+
+``model``
+    The learned rule alone (:class:`gprwarn.learn.rule.LearnedRule`).
+``displacement``
+    Conventional deformation monitoring on the GPR positions: the largest
+    displacement of any region block since the reference epoch, in units of
+    the epoch's position uncertainty. Its WARNING and CRITICAL thresholds are
+    set on the evaluated quiet sequences to give the same false-alarm rates
+    as the model's WARNING-or-CRITICAL and CRITICAL (the smallest thresholds
+    that do not exceed them).
+``h1_fixed``
+    The study's fixed criterion: CRITICAL once the longest H1 bar is more than
+    0.6 % below the reference epoch's (:data:`STUDY_DROP`).
+``rules``
+    The monitoring core's noise-band rules (``h1_drop``, ``h1_trend``,
+    ``coverage``...) as registered, without the model, for context.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gprwarn.learn import labels
+from gprwarn.learn.inputs import SiteSequence
+from gprwarn.rules import Level, relative_drop
+
+#: The study's collapse boundary: the longest H1 bar 0.6 % below the natural state.
+STUDY_DROP = 0.006
+
+METHODS = ("model", "displacement", "h1_fixed", "rules")
+
+_LEVEL_NAMES = ("OK", "WARNING", "CRITICAL")
+
+
+def _alarm_level(level: Level) -> int:
+    """OK/UNKNOWN -> 0, WARNING -> 1, CRITICAL -> 2 (UNKNOWN is no alarm)."""
+    return {Level.WARNING: 1, Level.CRITICAL: 2}.get(Level(level), 0)
+
+
+def model_levels(model: Any, seq: SiteSequence) -> npt.NDArray[np.int64]:
+    """The learned rule's level (0, 1, 2) for every epoch of a sequence."""
+    from gprwarn.learn.rule import LearnedRule
+
+    rule = LearnedRule(model)
+    out = np.zeros(seq.n_epochs, dtype=np.int64)
+    for k in range(seq.n_epochs):
+        finding = rule.evaluate(seq.reference, seq.observations, k)
+        out[k] = 0 if finding is None else _alarm_level(finding.level)
+    out[seq.reference_index] = 0
+    return out
+
+
+def rules_levels(seq: SiteSequence, settings: Any = None) -> npt.NDArray[np.int64]:
+    """The registered rules' level for every epoch, the learned rule excluded."""
+    from gprwarn.rules import WarningSettings, build_rules, evaluate
+
+    settings = settings or WarningSettings()
+    rules = [r for r in build_rules(settings) if type(r).__name__ != "LearnedRule"]
+    out = np.zeros(seq.n_epochs, dtype=np.int64)
+    for k in range(seq.n_epochs):
+        out[k] = _alarm_level(evaluate(rules, seq.reference, seq.observations, k).level)
+    out[seq.reference_index] = 0
+    return out
+
+
+def h1_fixed_levels(seq: SiteSequence, drop: float = STUDY_DROP) -> npt.NDArray[np.int64]:
+    """CRITICAL (2) where the longest H1 bar is more than ``drop`` below the reference's."""
+    drops = np.array([relative_drop(seq.reference, obs) for obs in seq.observations])
+    out = np.where(drops > drop, 2, 0).astype(np.int64)
+    out[seq.reference_index] = 0
+    return out
+
+
+def displacement_statistic(seq: SiteSequence) -> npt.NDArray[np.float64]:
+    """Largest region-block displacement since the reference, over the epoch's uncertainty.
+
+    Blocks not detected in the epoch or the reference are left out; an epoch
+    without uncertainty is scored in metres. NaN when no block is in both.
+    """
+    ref = seq.region_positions[seq.reference_index]
+    moved = np.linalg.norm(seq.region_positions - ref[None], axis=2)
+    with np.errstate(invalid="ignore"):
+        worst = np.array([np.nanmax(m) if np.isfinite(m).any() else np.nan for m in moved])
+    sigma = np.where(np.isfinite(seq.sigma) & (seq.sigma > 0), seq.sigma, 1.0)
+    return worst / sigma
+
+
+def calibrate_threshold(quiet_values: npt.ArrayLike, rate: float) -> float:
+    """The smallest threshold whose alarm rate ``mean(values > t)`` does not exceed ``rate``."""
+    values = np.sort(np.asarray(quiet_values, dtype=np.float64)[np.isfinite(quiet_values)])[::-1]
+    if values.size == 0:
+        return math.inf
+    allowed = math.floor(rate * values.size + 1e-9)
+    if allowed >= values.size:
+        return -math.inf
+    return float(values[allowed])
+
+
+@dataclass(frozen=True)
+class MethodScore:
+    """How one method did on the evaluated sequences."""
+
+    method: str
+    confusion: npt.NDArray[np.int64]  # (3 true states, 3 levels)
+    imminent_critical: float
+    imminent_alarm: float
+    quiet_false_alarm: float
+    quiet_epochs: int
+    lead_alarm: list[int | None]
+    lead_critical: list[int | None]
+    thresholds: dict[str, float] = field(default_factory=dict)
+
+    def mean_lead(self, kind: str = "alarm") -> float:
+        leads = self.lead_alarm if kind == "alarm" else self.lead_critical
+        known = [x for x in leads if x is not None]
+        return float(np.mean(known)) if known else math.nan
+
+    def missed(self, kind: str = "alarm") -> int:
+        leads = self.lead_alarm if kind == "alarm" else self.lead_critical
+        return sum(x is None for x in leads)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Scores of every method, and what they were computed on."""
+
+    scores: dict[str, MethodScore]
+    sequences: list[str]
+    collapsing: list[str]
+    quiet: list[str]
+    collapse_epochs: list[int]
+    states: list[npt.NDArray[np.int64]]
+    levels: dict[str, list[npt.NDArray[np.int64]]]
+
+
+def _lead(levels: npt.NDArray[np.int64], collapse: int, start: int, at_least: int) -> int | None:
+    hit = np.nonzero(levels[start + 1 :] >= at_least)[0]
+    return None if hit.size == 0 else int(collapse - (start + 1 + hit[0]))
+
+
+def score(
+    method: str,
+    levels: Sequence[npt.NDArray[np.int64]],
+    states: Sequence[npt.NDArray[np.int64]],
+    sequences: Sequence[SiteSequence],
+    collapses: Sequence[int | None],
+    thresholds: dict[str, float] | None = None,
+) -> MethodScore:
+    """The scores of one method's levels."""
+    confusion = np.zeros((3, 3), dtype=np.int64)
+    for lv, st in zip(levels, states, strict=True):
+        np.add.at(confusion, (st, lv), 1)
+    imminent = [
+        lv[st == labels.State.COLLAPSE_IMMINENT] for lv, st in zip(levels, states, strict=True)
+    ]
+    imminent_all = np.concatenate(imminent) if imminent else np.empty(0, dtype=np.int64)
+    quiet_alarms = []
+    lead_alarm: list[int | None] = []
+    lead_critical: list[int | None] = []
+    for lv, st, seq, c in zip(levels, states, sequences, collapses, strict=True):
+        if np.all(st == labels.State.STABLE):
+            keep = np.arange(len(lv)) != seq.reference_index
+            quiet_alarms.append(lv[keep] >= 1)
+        if c is not None:
+            lead_alarm.append(_lead(lv, c, seq.reference_index, 1))
+            lead_critical.append(_lead(lv, c, seq.reference_index, 2))
+    quiet_all = np.concatenate(quiet_alarms) if quiet_alarms else np.empty(0, dtype=bool)
+    return MethodScore(
+        method=method,
+        confusion=confusion,
+        imminent_critical=float(np.mean(imminent_all >= 2)) if imminent_all.size else math.nan,
+        imminent_alarm=float(np.mean(imminent_all >= 1)) if imminent_all.size else math.nan,
+        quiet_false_alarm=float(np.mean(quiet_all)) if quiet_all.size else math.nan,
+        quiet_epochs=int(quiet_all.size),
+        lead_alarm=lead_alarm,
+        lead_critical=lead_critical,
+        thresholds=dict(thresholds or {}),
+    )
+
+
+def evaluate_sequences(
+    model: Any, sequences: Sequence[SiteSequence], settings: Any = None
+) -> Evaluation:
+    """Score the model and the baselines on labelled sequences."""
+    states = [
+        labels.states_from_truth(
+            s.truth, opening_height=s.opening_height, reference=s.reference_index, source=s.source
+        )
+        for s in sequences
+    ]
+    collapses = [
+        labels.collapse_from_truth(
+            s.truth, opening_height=s.opening_height, reference=s.reference_index, source=s.source
+        )
+        for s in sequences
+    ]
+    quiet = [i for i, st in enumerate(states) if np.all(st == labels.State.STABLE)]
+    levels: dict[str, list[npt.NDArray[np.int64]]] = {}
+    levels["model"] = [model_levels(model, s) for s in sequences]
+    scores = {"model": score("model", levels["model"], states, sequences, collapses)}
+
+    stats = [displacement_statistic(s) for s in sequences]
+    quiet_stats = np.concatenate(
+        [np.delete(stats[i], sequences[i].reference_index) for i in quiet]
+        if quiet
+        else [np.empty(0)]
+    )
+    m = scores["model"]
+    critical_rate = (
+        float(
+            np.mean(
+                np.concatenate(
+                    [np.delete(levels["model"][i], sequences[i].reference_index) for i in quiet]
+                )
+                >= 2
+            )
+        )
+        if quiet
+        else 0.0
+    )
+    warn_t = calibrate_threshold(quiet_stats, m.quiet_false_alarm if quiet else 0.0)
+    crit_t = calibrate_threshold(quiet_stats, critical_rate)
+    crit_t = max(crit_t, warn_t)
+    disp = []
+    for s, x in zip(sequences, stats, strict=True):
+        lv = np.where(x > crit_t, 2, np.where(x > warn_t, 1, 0)).astype(np.int64)
+        lv[s.reference_index] = 0
+        disp.append(lv)
+    levels["displacement"] = disp
+    scores["displacement"] = score(
+        "displacement",
+        disp,
+        states,
+        sequences,
+        collapses,
+        {"warning_sigmas": warn_t, "critical_sigmas": crit_t},
+    )
+    levels["h1_fixed"] = [h1_fixed_levels(s) for s in sequences]
+    scores["h1_fixed"] = score(
+        "h1_fixed", levels["h1_fixed"], states, sequences, collapses, {"drop": STUDY_DROP}
+    )
+    levels["rules"] = [rules_levels(s, settings) for s in sequences]
+    scores["rules"] = score("rules", levels["rules"], states, sequences, collapses)
+    collapsing = [i for i, c in enumerate(collapses) if c is not None]
+    return Evaluation(
+        scores=scores,
+        sequences=[s.source for s in sequences],
+        collapsing=[sequences[i].source for i in collapsing],
+        quiet=[sequences[i].source for i in quiet],
+        collapse_epochs=[int(collapses[i]) for i in collapsing],  # type: ignore[arg-type]
+        states=states,
+        levels=levels,
+    )
+
+
+# ---------------------------------------------------------------- output
+
+
+def _pct(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{100 * x:.1f} %"
+
+
+def _num(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{x:.2f}"
+
+
+def summary_table(ev: Evaluation) -> str:
+    """One row per method (markdown)."""
+    rows = [
+        "| method | imminent epochs CRITICAL | imminent epochs any alarm | quiet epochs "
+        "with an alarm | mean lead, first alarm (missed) | mean lead, first CRITICAL (missed) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in METHODS:
+        s = ev.scores[name]
+        rows.append(
+            f"| {name} | {_pct(s.imminent_critical)} | {_pct(s.imminent_alarm)} | "
+            f"{_pct(s.quiet_false_alarm)} of {s.quiet_epochs} | "
+            f"{_num(s.mean_lead('alarm'))} ({s.missed('alarm')}) | "
+            f"{_num(s.mean_lead('critical'))} ({s.missed('critical')}) |"
+        )
+    return "\n".join(rows)
+
+
+def confusion_table(score: MethodScore) -> str:
+    """True state (rows) against level (columns), markdown."""
+    rows = ["| true state \\ level | " + " | ".join(_LEVEL_NAMES) + " |", "|---|---|---|---|"]
+    for state in labels.State:
+        counts = " | ".join(str(int(c)) for c in score.confusion[state])
+        rows.append(f"| {state.label} | {counts} |")
+    return "\n".join(rows)
+
+
+def lead_table(ev: Evaluation) -> str:
+    """Lead time (epochs) of every method on every collapsing sequence, markdown."""
+    head = "| sequence | collapse epoch | " + " | ".join(f"{m} alarm / CRITICAL" for m in METHODS)
+    rows = [head + " |", "|---|---|" + "---|" * len(METHODS)]
+    for j, source in enumerate(ev.collapsing):
+        cells = []
+        for m in METHODS:
+            s = ev.scores[m]
+            a, c = s.lead_alarm[j], s.lead_critical[j]
+            cells.append(f"{'-' if a is None else a} / {'-' if c is None else c}")
+        name = source.rsplit("/", 1)[-1]
+        rows.append(f"| {name} | {ev.collapse_epochs[j]} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def to_dict(ev: Evaluation) -> dict[str, Any]:
+    """Plain data (for ``--json``)."""
+    out: dict[str, Any] = {"sequences": len(ev.sequences), "collapsing": len(ev.collapsing)}
+    out["quiet"] = len(ev.quiet)
+    out["methods"] = {}
+    for name, s in ev.scores.items():
+        out["methods"][name] = {
+            "imminent_critical": s.imminent_critical,
+            "imminent_alarm": s.imminent_alarm,
+            "quiet_false_alarm": s.quiet_false_alarm,
+            "quiet_epochs": s.quiet_epochs,
+            "mean_lead_alarm": s.mean_lead("alarm"),
+            "mean_lead_critical": s.mean_lead("critical"),
+            "lead_alarm": s.lead_alarm,
+            "lead_critical": s.lead_critical,
+            "confusion": s.confusion.tolist(),
+            "thresholds": s.thresholds,
+        }
+    return out
+
+
+def plot_lead_times(ev: Evaluation, path: str) -> None:
+    """Lead time of every method on every collapsing sequence (first alarm, first CRITICAL)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for ax, kind in zip(axes, ("alarm", "critical"), strict=True):
+        for i, m in enumerate(METHODS):
+            s = ev.scores[m]
+            leads = s.lead_alarm if kind == "alarm" else s.lead_critical
+            known = [x for x in leads if x is not None]
+            jitter = np.linspace(-0.15, 0.15, max(len(known), 1))[: len(known)]
+            ax.scatter(np.full(len(known), i) + jitter, known, s=18, alpha=0.7)
+            if known:
+                ax.hlines(np.mean(known), i - 0.3, i + 0.3, colors="k")
+            ax.text(
+                i,
+                ax.get_ylim()[0],
+                f"missed {s.missed(kind)}",
+                ha="center",
+                va="bottom",
+                fontsize=8,
+            )
+        ax.axhline(0, color="grey", lw=0.8, ls="--")
+        ax.set_xticks(range(len(METHODS)), METHODS)
+        ax.set_title(f"first {'WARNING or CRITICAL' if kind == 'alarm' else 'CRITICAL'}")
+    axes[0].set_ylabel("lead time (epochs before collapse)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

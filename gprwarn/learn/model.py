@@ -1,0 +1,247 @@
+"""Training the learned warning model, and its plain-data model file.
+
+The model is a three-class :class:`~gprwarn.lssvm.LSSVMClassifierCV` (RBF
+kernel, inputs standardised) on the per-epoch inputs of
+:mod:`gprwarn.learn.inputs`, labelled with the states of
+:mod:`gprwarn.learn.labels`; ``(gamma, sigma)`` are chosen by the closed-form
+leave-one-out selector.
+
+The model file is the LS-SVM's own JSON file (:func:`gprwarn.lssvm.save_model`:
+plain data, checksummed) with one more top-level object, ``"learn"``, holding
+what the estimator cannot know: the input definition (names and version),
+the states, the label thresholds it was trained with, what it was trained on,
+and a checksum of that object. ``load_model`` of the LS-SVM verifies its own
+fields and ignores ``"learn"``; :func:`load_learned_model` verifies both.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gprwarn.learn import labels
+from gprwarn.learn.inputs import INPUT_NAMES, INPUT_VERSION, TREND_EPOCHS, SiteSequence
+
+LEARN_FORMAT = "gprwarn.learn"
+LEARN_FORMAT_VERSION = 1
+
+#: Hyperparameter grid of the leave-one-out selector (the LS-SVM's defaults, thinned:
+#: a campaign has hundreds of epochs, and the selector costs one eigendecomposition per width).
+GAMMAS: tuple[float, ...] = tuple(float(g) for g in np.logspace(-1, 5, 13))
+SIGMA_FACTORS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0)
+
+
+class LearnedModelError(ValueError):
+    """A learned model file is malformed, edited, or made for other inputs."""
+
+    def __init__(self, file: str, field: str, rule: str):
+        self.file, self.field, self.rule = file, field, rule
+        super().__init__(f"{file}: {field}: {rule}")
+
+
+@dataclass(eq=False)
+class LearnedModel:
+    """A fitted classifier of damage states and the definition of its inputs.
+
+    Attributes
+    ----------
+    estimator
+        The fitted :class:`~gprwarn.lssvm.LSSVMClassifierCV` (or
+        ``LSSVMClassifier`` once loaded from a file).
+    name
+        What findings call the model (the rule name), e.g. ``"model"``.
+    input_names, input_version
+        The inputs it reads, in order, and their definition's version.
+    trend_epochs
+        Epochs before the evaluated one the inputs read.
+    info
+        What it was trained on (files, epochs per state, chosen hyperparameters).
+    """
+
+    estimator: Any
+    name: str = "model"
+    input_names: tuple[str, ...] = INPUT_NAMES
+    input_version: int = INPUT_VERSION
+    trend_epochs: int = TREND_EPOCHS
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def predict(self, X: npt.ArrayLike) -> npt.NDArray[np.int64]:
+        """Damage states (:class:`~gprwarn.learn.labels.State` values) of input rows."""
+        return np.asarray(self.estimator.predict(np.atleast_2d(X)), dtype=np.int64)
+
+    def decision_function(self, X: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """The LS-SVM's decision values (one column per state for three states)."""
+        return np.asarray(self.estimator.decision_function(np.atleast_2d(X)), dtype=np.float64)
+
+
+def training_set(
+    sequences: Sequence[SiteSequence],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Inputs, states and sequence index of every usable epoch of ``sequences``.
+
+    Epochs whose inputs are not finite (no barcode) are left out, as the
+    rule leaves them out at monitoring time.
+    """
+    xs, ys, gs = [], [], []
+    for g, seq in enumerate(sequences):
+        X = seq.inputs()
+        y = labels.states_from_truth(
+            seq.truth,
+            opening_height=seq.opening_height,
+            reference=seq.reference_index,
+            source=seq.source,
+        )
+        keep = np.all(np.isfinite(X), axis=1)
+        xs.append(X[keep])
+        ys.append(y[keep])
+        gs.append(np.full(int(keep.sum()), g))
+    if not xs:
+        raise ValueError("no sequence to train on")
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate(gs)
+
+
+def train(
+    sequences: Sequence[SiteSequence],
+    *,
+    name: str = "model",
+    gammas: Sequence[float] = GAMMAS,
+    sigma_factors: Sequence[float] = SIGMA_FACTORS,
+) -> LearnedModel:
+    """Fit the damage-state classifier on the epochs of labelled sequences.
+
+    Raises
+    ------
+    ValueError
+        When the sequences hold fewer than two states.
+    """
+    from gprwarn.lssvm import LSSVMClassifierCV
+
+    X, y, _ = training_set(sequences)
+    sigmas = [f * np.sqrt(X.shape[1]) for f in sigma_factors]
+    estimator = LSSVMClassifierCV(gammas=tuple(gammas), sigmas=sigmas)
+    estimator.fit(X, y)
+    counts = {labels.State(s).label: int((y == s).sum()) for s in np.unique(y)}
+    info = {
+        "sequences": len(sequences),
+        "epochs": len(y),
+        "epochs_per_state": counts,
+        "gamma": float(estimator.gamma_),
+        "sigma": float(estimator.sigma_),
+        "loo_error": float(estimator.best_score_),
+    }
+    return LearnedModel(estimator, name=name, info=info)
+
+
+def _label_definition() -> dict[str, float]:
+    return {
+        "collapse_crown": labels.COLLAPSE_CROWN,
+        "damage_crown": labels.DAMAGE_CROWN,
+        "damage_broken": labels.DAMAGE_BROKEN,
+        "imminent_growth": labels.IMMINENT_GROWTH,
+    }
+
+
+def _learn_checksum(learn: dict[str, Any]) -> str:
+    body = {k: v for k, v in learn.items() if k != "checksum"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()
+
+
+def save_learned_model(model: LearnedModel, path: str | os.PathLike[str]) -> None:
+    """Write the model file (plain JSON), atomically."""
+    from gprwarn.lssvm import save_model
+
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    os.close(fd)
+    try:
+        save_model(model.estimator, tmp)
+        document = json.loads(Path(tmp).read_text())
+        learn: dict[str, Any] = {
+            "format": LEARN_FORMAT,
+            "format_version": LEARN_FORMAT_VERSION,
+            "name": model.name,
+            "input_names": list(model.input_names),
+            "input_version": int(model.input_version),
+            "trend_epochs": int(model.trend_epochs),
+            "states": [s.label for s in labels.State],
+            "labels": _label_definition(),
+            "info": model.info,
+        }
+        learn["checksum"] = _learn_checksum(learn)
+        document["learn"] = learn
+        Path(tmp).write_text(json.dumps(document, allow_nan=False, separators=(",", ":")))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_learned_model(path: str | os.PathLike[str]) -> LearnedModel:
+    """Read a model file written by :func:`save_learned_model`.
+
+    Raises
+    ------
+    LearnedModelError
+        When the file is missing, malformed or edited, or its inputs are not
+        the ones this gprwarn computes (another input version).
+    gprwarn.lssvm.ModelFileError
+        When the LS-SVM part of the file is refused.
+    """
+    from gprwarn.lssvm import load_model
+
+    file = str(path)
+    estimator = load_model(path)  # checks the estimator's fields and their checksum
+    document = json.loads(Path(path).read_text())
+    learn = document.get("learn")
+    if not isinstance(learn, dict):
+        raise LearnedModelError(file, "learn", "is missing: not a gprwarn learned-model file")
+    if learn.get("format") != LEARN_FORMAT:
+        raise LearnedModelError(file, "learn.format", f"must be {LEARN_FORMAT!r}")
+    if learn.get("format_version") != LEARN_FORMAT_VERSION:
+        raise LearnedModelError(
+            file,
+            "learn.format_version",
+            f"is {learn.get('format_version')!r}; this gprwarn reads {LEARN_FORMAT_VERSION}",
+        )
+    if learn.get("checksum") != _learn_checksum(learn):
+        raise LearnedModelError(
+            file, "learn.checksum", "does not match the content (edited or corrupted)"
+        )
+    if learn.get("input_version") != INPUT_VERSION or learn.get("input_names") != list(
+        INPUT_NAMES
+    ):
+        raise LearnedModelError(
+            file,
+            "learn.input_version",
+            f"the model reads inputs version {learn.get('input_version')!r} "
+            f"{learn.get('input_names')!r}; this gprwarn computes version {INPUT_VERSION} "
+            f"{list(INPUT_NAMES)!r}: retrain it with `gprwarn train`",
+        )
+    if int(getattr(estimator, "n_features_in_", -1)) != len(INPUT_NAMES):
+        raise LearnedModelError(
+            file, "fitted.n_features_in_", f"must be {len(INPUT_NAMES)} (one per input)"
+        )
+    known = {s.value for s in labels.State}
+    if not set(np.asarray(estimator.classes_).tolist()) <= known:
+        raise LearnedModelError(file, "fitted.classes_", f"must be states among {sorted(known)}")
+    name = learn.get("name")
+    if not isinstance(name, str) or not name:
+        raise LearnedModelError(file, "learn.name", "must be a non-empty string")
+    return LearnedModel(
+        estimator,
+        name=name,
+        input_names=tuple(learn["input_names"]),
+        input_version=int(learn["input_version"]),
+        trend_epochs=int(learn.get("trend_epochs", TREND_EPOCHS)),
+        info=dict(learn.get("info", {})),
+    )

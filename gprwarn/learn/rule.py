@@ -1,0 +1,123 @@
+"""The learned model as a warning rule of the monitoring core.
+
+A site's epochs are classified into damage states by the model; the state
+becomes a level: ``damaged`` -> WARNING, ``collapse imminent`` -> CRITICAL,
+``stable`` -> nothing to say. Findings carry the model's name as their rule
+(``"model"`` for the shipped default), so the level shown says the model
+raised it, and the predicted state in their reason.
+
+Wiring (the monitoring core's side): ``register_rule("model",
+learned_rule_factory)`` once, and put a model path into
+``WarningSettings.extra["model"]`` for a site that should use another model
+than the shipped one; ``extra["model"] = "none"`` turns the model off.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gprwarn.rules import Finding, Level, Observation, Reference
+
+#: State value -> level it raises (None: the rule has nothing to say).
+STATE_LEVELS: dict[int, Level | None] = {0: None, 1: Level.WARNING, 2: Level.CRITICAL}
+_STATE_LABELS = {0: "stable", 1: "damaged", 2: "collapse imminent"}
+
+#: ``WarningSettings.extra["model"]`` values that turn the learned rule off.
+OFF = ("none", "off", "")
+
+
+def default_model_path() -> Path:
+    """The model shipped with gprwarn (``gprwarn/data/default_model.json``)."""
+    return Path(__file__).resolve().parent.parent / "data" / "default_model.json"
+
+
+@dataclass(frozen=True, eq=False)
+class LearnedRule:
+    """Raises the level of the damage state a learned model predicts for an epoch.
+
+    Parameters
+    ----------
+    model
+        A :class:`~gprwarn.learn.model.LearnedModel`.
+    source
+        Where the model was loaded from (shown in findings).
+    """
+
+    model: Any
+    source: str = ""
+
+    @property
+    def name(self) -> str:
+        return str(self.model.name)
+
+    @property
+    def lookback(self) -> int:
+        return int(self.model.trend_epochs)
+
+    def evaluate(
+        self, reference: Reference, history: Sequence[Observation], index: int
+    ) -> Finding | None:
+        from gprwarn.learn.inputs import epoch_inputs
+
+        x = epoch_inputs(reference, history, index)
+        if not all(math.isfinite(v) for v in x):
+            return None  # no barcode to read: the coverage rule speaks for such epochs
+        decision = self.model.decision_function(x)[0]
+        state = int(self.model.predict(x)[0])
+        level = STATE_LEVELS.get(state)
+        if level is None:
+            return None
+        score = float(decision[list(self.model.estimator.classes_).index(state)])
+        return Finding(
+            self.name,
+            level,
+            f"learned model predicts '{_STATE_LABELS[state]}' "
+            f"(decision {score:.2f}{', ' + self.source if self.source else ''})",
+            score,
+            0.0,
+        )
+
+
+_CACHE: dict[tuple[str, int, int], Any] = {}
+
+
+def load_rule(path: str | os.PathLike[str]) -> LearnedRule:
+    """A rule for the model file at ``path`` (loaded once per file version per process)."""
+    from gprwarn.learn.model import LearnedModelError, load_learned_model
+
+    p = Path(path)
+    try:
+        stat = p.stat()
+    except OSError as exc:
+        raise LearnedModelError(str(p), "(file)", f"cannot be read: {exc.strerror}") from None
+    key = (str(p.resolve()), stat.st_mtime_ns, stat.st_size)
+    if key not in _CACHE:
+        _CACHE.clear()  # one model per process in practice; never grow without bound
+        _CACHE[key] = load_learned_model(p)
+    return LearnedRule(_CACHE[key], source=p.name)
+
+
+def learned_rule_factory(settings: Any) -> LearnedRule | None:
+    """The learned rule of a site, for :func:`gprwarn.rules.register_rule`.
+
+    Reads the model path from ``settings.extra.get("model")``; without one,
+    the shipped default model (None when it is not installed). ``"none"``
+    turns the rule off. A model path that cannot be loaded raises (the error
+    names the file, the field and the rule): a site told to use a model must
+    not silently run without it.
+    """
+    extra = getattr(settings, "extra", None) or {}
+    chosen = extra.get("model")
+    if chosen is not None and str(chosen).strip().lower() in OFF:
+        return None
+    if chosen is None:
+        path = default_model_path()
+        if not path.exists():
+            return None
+        return load_rule(path)
+    return load_rule(chosen)
