@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "status": "gprwarn.cli.monitor:status",
     "history": "gprwarn.cli.monitor:history",
     "report": "gprwarn.cli.monitor:report",
+    "train": "gprwarn.cli.learn:train",
 }
 
 
