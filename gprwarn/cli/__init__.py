@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "history": "gprwarn.cli.monitor:history",
     "report": "gprwarn.cli.monitor:report",
     "train": "gprwarn.cli.learn:train",
+    "evaluate": "gprwarn.cli.learn:evaluate",
 }
 
 
