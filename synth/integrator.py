@@ -107,6 +107,7 @@ class Model:
         self.dt_safety = dt_safety
         self.free_x = np.ones(n)
         self.free_y = np.ones(n)
+        self.free_w = np.ones(n)
         self.ext_fx = np.zeros(n)
         self.ext_fy = np.zeros(n)
         self.dash_x = np.zeros(n)  # N s/m, viscous boundary coefficients
@@ -178,7 +179,8 @@ class Model:
         bonds.j = new_index[bonds.j]
         self.bonds = bonds
         for name in (
-            "px py r vx vy w mass inertia group ids free_x free_y ext_fx ext_fy dash_x dash_y"
+            "px py r vx vy w mass inertia group ids free_x free_y free_w ext_fx ext_fy "
+            "dash_x dash_y"
         ).split():
             setattr(self, name, getattr(self, name)[keep])
         lkeep = keep[self.load_ids]
@@ -268,7 +270,7 @@ class Model:
             tq = tq - lam * np.abs(tq) * np.sign(w)
         vx = (vx + fx / m * dt) * fxm
         vy = (vy + fy / m * dt) * fym
-        w = w + tq / inertia * dt
+        w = (w + tq / inertia * dt) * (self.free_w if awake is None else self.free_w[awake])
         if self.spin_damping:
             # A free disk rolls forever on a flat floor (no rolling resistance in the
             # contact law); decaying its spin lets friction bring rubble to rest.
@@ -285,6 +287,48 @@ class Model:
             self.particle_steps += len(awake)
         self.t += dt
         self.steps += 1
+
+    _LOCAL = "px py vx vy w r mass inertia free_x free_y free_w ext_fx ext_fy dash_x dash_y"
+
+    def _compact_substeps(self, awake_mask: npt.NDArray[np.bool_], n_sub: int) -> None:
+        """``n_sub`` steps of the awake disks only, on compact copies of the arrays.
+
+        The copies hold the awake disks and the sleeping disks they touch (held
+        fixed), so a step costs in proportion to the awake rock, not the scene.
+        """
+        p = self.pairs
+        sel = np.flatnonzero(awake_mask[p.i] | awake_mask[p.j])
+        sub = p.take(sel)
+        nodes = np.unique(np.concatenate([np.flatnonzero(awake_mask), sub.i, sub.j]))
+        local = np.full(self.n, -1, dtype=np.int64)
+        local[nodes] = np.arange(len(nodes))
+        sub.i = local[sub.i]
+        sub.j = local[sub.j]
+        names = self._LOCAL.split()
+        full = {k: getattr(self, k) for k in names}
+        loads = (self.load_ids, self.load_len)
+        for k in names:
+            setattr(self, k, full[k][nodes])
+        moving = awake_mask[nodes].astype(np.float64)
+        self.free_x = self.free_x * moving
+        self.free_y = self.free_y * moving
+        self.free_w = self.free_w * moving
+        at = local[self.load_ids]
+        self.load_ids, self.load_len = at[at >= 0], self.load_len[at >= 0]
+        try:
+            for _ in range(n_sub):
+                fx, fy, tq = self._forces(sub)
+                self._advance(fx, fy, tq, None)
+            for k in ("px", "py", "vx", "vy", "w"):
+                full[k][nodes] = getattr(self, k)
+        finally:
+            for k in names:
+                setattr(self, k, full[k])
+            self.load_ids, self.load_len = loads
+        # _advance counted the held neighbours too; count only the disks that moved.
+        self.particle_steps -= n_sub * (len(nodes) - int(awake_mask.sum()))
+        p.put_state(sel, sub)
+        self.pair_steps += n_sub * len(sel)
 
     def _quiet(self, fx: npt.NDArray, fy: npt.NDArray) -> npt.NDArray[np.bool_]:
         s = self.sleep
@@ -372,15 +416,8 @@ class Model:
                     self.vx[asleep] = 0.0
                     self.vy[asleep] = 0.0
                     self.w[asleep] = 0.0
-                    awake = np.flatnonzero(awake_mask)
-                    if awake.size:
-                        sel = np.flatnonzero(awake_mask[self.pairs.i] | awake_mask[self.pairs.j])
-                        sub = self.pairs.take(sel)
-                        for _ in range(n_sub):
-                            fx, fy, tq = self._forces(sub)
-                            self._advance(fx, fy, tq, awake)
-                        self.pairs.put_state(sel, sub)
-                        self.pair_steps += n_sub * len(sel)
+                    if awake_mask.any():
+                        self._compact_substeps(awake_mask, n_sub)
                     else:
                         # Everything sleeps: time passes, nothing moves.
                         self.t += n_sub * self.dt
