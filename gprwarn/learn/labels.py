@@ -142,11 +142,11 @@ def collapse_epoch(
 ) -> int | None:
     """Index of the first epoch whose crown displacement passes the collapse definition.
 
-    None when the sequence never collapses.
+    Only epochs from the reference on count. None when the sequence never collapses.
     """
     c = np.asarray(crown, dtype=np.float64)
-    hit = np.nonzero(c - c[reference] >= COLLAPSE_CROWN * opening_height)[0]
-    return int(hit[0]) if hit.size else None
+    hit = np.nonzero(c[reference:] - c[reference] >= COLLAPSE_CROWN * opening_height)[0]
+    return int(reference + hit[0]) if hit.size else None
 
 
 def states_from_truth(
