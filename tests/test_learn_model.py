@@ -1,0 +1,162 @@
+"""Training on labelled sequences and the plain-JSON model file."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gprwarn.learn.inputs import INPUT_NAMES, SiteSequence
+from gprwarn.learn.labels import State
+from gprwarn.learn.model import (
+    GAMMAS,
+    LearnedModelError,
+    load_learned_model,
+    save_learned_model,
+    train,
+    training_set,
+)
+from gprwarn.lssvm import ModelFileError
+from gprwarn.rules import NoiseBand, Observation, Reference
+
+
+def make_sequence(kind: str, seed: int, epochs: int = 10) -> SiteSequence:
+    """A site whose longest H1 bar shrinks with the (true) crown displacement, plus noise.
+
+    ``kind``: "quiet" (nothing moves), "collapse" (crown accelerates from epoch 3).
+    """
+    rng = np.random.default_rng(seed)
+    band = NoiseBand(0.02, 0.0, 0.004, -0.016, 0.016, 8.0, 0.7, 11.0, 16)
+    ref = Reference(0, 20.0, 8.0, 0.02, 42, band, 7.5, 2.5)
+    k = np.arange(epochs)
+    crown = np.zeros(epochs) if kind == "quiet" else 0.05 * np.maximum(k - 2, 0) ** 2
+    broken = np.zeros(epochs) if kind == "quiet" else np.minimum(k, 1) * 0.05 + 0.01 * k
+    observations = []
+    for e in range(epochs):
+        length = 20.0 * (1 - 0.03 * crown[e]) * (1 + rng.normal(0, 0.004 if e else 0))
+        count = 8.0 + (0 if kind == "quiet" else min(e, 4)) + (rng.integers(-1, 2) if e else 0)
+        feats = {
+            "h1_longest_length": length,
+            "h1_count": float(count),
+            "h1_length_sum": length + 2.0 * count,
+            "h0_finite_length_mean": 5.0 + 0.05 * crown[e],
+        }
+        observations.append(Observation(e, feats, 0.02, 0, 42))
+    return SiteSequence(
+        site_id=f"{kind}-{seed}",
+        source=f"{kind}-{seed}.nc",
+        reference=ref,
+        observations=observations,
+        region_positions=np.zeros((epochs, 42, 2)),
+        reference_index=0,
+        sigma=np.full(epochs, 0.02),
+        truth={"truth_crown_displacement": crown, "truth_broken_fraction": broken},
+        opening_height=17.49,
+    )
+
+
+@pytest.fixture(scope="module")
+def sequences():
+    return [make_sequence("collapse", s) for s in range(4)] + [
+        make_sequence("quiet", 100 + s) for s in range(4)
+    ]
+
+
+@pytest.fixture(scope="module")
+def model(sequences):
+    return train(sequences)
+
+
+def test_training_set_labels_every_epoch(sequences):
+    X, y, groups = training_set(sequences)
+    assert X.shape == (80, len(INPUT_NAMES))
+    assert set(np.unique(y)) == {0, 1, 2}
+    assert (y[groups >= 4] == State.STABLE).all()  # quiet sites
+    assert np.bincount(groups).tolist() == [10] * 8
+
+
+def test_trained_with_the_loo_selector(model, sequences):
+    est = model.estimator
+    assert type(est).__name__ == "LSSVMClassifierCV"
+    assert est.gamma_ in GAMMAS
+    assert est.loo_scores_.shape == (4, len(GAMMAS))
+    assert model.info["loo_error"] == pytest.approx(est.loo_scores_.min())
+    assert model.info["epochs_per_state"]["stable"] > 0
+    # the separable toy problem is learnt: a clearly collapsed epoch and a quiet one
+    X, y, _ = training_set(sequences)
+    assert np.mean(model.predict(X) == y) >= 0.9
+
+
+def test_one_state_cannot_train():
+    with pytest.raises(ValueError, match="at least 2 classes"):
+        train([make_sequence("quiet", 1), make_sequence("quiet", 2)])
+
+
+def test_round_trip_is_bit_identical_and_plain_json(model, sequences, tmp_path):
+    path = tmp_path / "m.json"
+    save_learned_model(model, path)
+    document = json.loads(path.read_text())  # plain JSON, nothing to unpickle
+    assert document["learn"]["input_names"] == list(INPUT_NAMES)
+    loaded = load_learned_model(path)
+    X, _, _ = training_set(sequences)
+    np.testing.assert_array_equal(loaded.decision_function(X), model.decision_function(X))
+    np.testing.assert_array_equal(loaded.predict(X), model.predict(X))
+    assert loaded.name == "model" and loaded.info == model.info
+
+
+def _rewrite(path, edit):
+    document = json.loads(path.read_text())
+    edit(document)
+    path.write_text(json.dumps(document))
+
+
+def test_refusals_name_the_field(model, tmp_path):
+    from gprwarn.learn.model import _learn_checksum
+
+    path = tmp_path / "m.json"
+
+    def fresh():
+        save_learned_model(model, path)
+        return path
+
+    _rewrite(fresh(), lambda d: d["learn"].update(name="other"))
+    with pytest.raises(LearnedModelError, match=r"learn\.checksum"):
+        load_learned_model(path)
+
+    def old_inputs(d):
+        d["learn"]["input_version"] = 0
+        d["learn"]["checksum"] = _learn_checksum(d["learn"])
+
+    _rewrite(fresh(), old_inputs)
+    with pytest.raises(LearnedModelError, match=r"learn\.input_version.*retrain"):
+        load_learned_model(path)
+
+    _rewrite(fresh(), lambda d: d.pop("learn"))
+    with pytest.raises(LearnedModelError, match="learn: is missing"):
+        load_learned_model(path)
+
+    _rewrite(fresh(), lambda d: d["fitted"].update(intercept_=[0.0, 0.0, 1.0]))
+    with pytest.raises(ModelFileError, match="checksum"):
+        load_learned_model(path)
+
+    fresh().write_text(path.read_text()[:-40])
+    with pytest.raises(ModelFileError, match="not valid JSON"):
+        load_learned_model(path)
+
+    with pytest.raises(ModelFileError, match="cannot be read"):
+        load_learned_model(tmp_path / "absent.json")
+
+
+def test_failed_save_leaves_nothing(model, tmp_path, monkeypatch):
+    import gprwarn.learn.model as m
+
+    path = tmp_path / "m.json"
+    save_learned_model(model, path)
+    before = path.read_bytes()
+    broken = m.LearnedModel(model.estimator, info={"bad": math.nan})
+    with pytest.raises(ValueError):
+        save_learned_model(broken, path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]

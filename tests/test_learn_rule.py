@@ -1,0 +1,138 @@
+"""The learned rule in the rule engine: levels, findings, the factory, ingest end to end."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from monitor_sites import site_survey
+
+from gprwarn.learn import rule as learned
+from gprwarn.learn.model import LearnedModel, LearnedModelError, save_learned_model
+from gprwarn.lssvm import LSSVMClassifier
+from gprwarn.rules import (
+    Level,
+    NoiseBand,
+    Observation,
+    Reference,
+    WarningSettings,
+    build_rules,
+    evaluate,
+    register_rule,
+    unregister_rule,
+)
+
+
+@pytest.fixture(scope="module")
+def model():
+    """A classifier of the relative drop: < 2 % stable, 2-10 % damaged, > 10 % imminent.
+
+    Trained on the inputs of single epochs of known drop, so its behaviour is known.
+    """
+    from gprwarn.learn.inputs import epoch_inputs
+
+    drops = np.concatenate([np.linspace(-0.015, 0.015, 20), np.linspace(0.03, 0.09, 20)])
+    drops = np.concatenate([drops, np.linspace(0.12, 0.5, 20)])
+    X = np.stack([epoch_inputs(reference(), [obs(20.0 * (1 - d))], 0) for d in drops])
+    y = np.repeat([0, 1, 2], 20)
+    estimator = LSSVMClassifier(gamma=100.0, sigma=1.0).fit(X, y)
+    return LearnedModel(estimator, name="model")
+
+
+def reference():
+    band = NoiseBand(0.02, 0.0, 0.004, -0.016, 0.016, 8.0, 0.7, 11.0, 16)
+    return Reference(0, 20.0, 8.0, 0.02, 42, band, 7.5, 2.5)
+
+
+def obs(length, t=0):
+    feats = {
+        "h1_longest_length": length,
+        "h1_count": 8.0,
+        "h1_length_sum": length,
+        "h0_finite_length_mean": 5.0,
+    }
+    return Observation(t, feats, 0.02, 0, 42)
+
+
+@pytest.mark.parametrize(
+    ("length", "level", "state"),
+    [(20.0, None, None), (18.8, Level.WARNING, "damaged"), (14.0, Level.CRITICAL, "collapse")],
+)
+def test_levels_follow_the_predicted_state(model, length, level, state):
+    rule = learned.LearnedRule(model, source="m.json")
+    finding = rule.evaluate(reference(), [obs(length)], 0)
+    if level is None:
+        assert finding is None
+        return
+    assert finding.rule == "model"
+    assert finding.level == level
+    assert state in finding.reason and "m.json" in finding.reason
+    assert math.isfinite(finding.value)
+
+
+def test_no_barcode_means_nothing_to_say(model):
+    rule = learned.LearnedRule(model)
+    assert rule.evaluate(reference(), [Observation(0, {}, 0.02, 42, 42)], 0) is None
+    assert rule.lookback == model.trend_epochs
+
+
+def test_factory_reads_extra_model_and_default(model, tmp_path, monkeypatch):
+    path = tmp_path / "mine.json"
+    save_learned_model(model, path)
+    r = learned.learned_rule_factory(WarningSettings(extra={"model": str(path)}))
+    assert isinstance(r, learned.LearnedRule) and r.source == "mine.json"
+    assert learned.learned_rule_factory(WarningSettings(extra={"model": "none"})) is None
+    with pytest.raises(LearnedModelError, match=r"absent\.json: \(file\): cannot be read"):
+        absent = str(tmp_path / "absent.json")
+        learned.learned_rule_factory(WarningSettings(extra={"model": absent}))
+    monkeypatch.setattr(learned, "default_model_path", lambda: tmp_path / "no-default.json")
+    assert learned.learned_rule_factory(WarningSettings()) is None
+    monkeypatch.setattr(learned, "default_model_path", lambda: path)
+    assert learned.learned_rule_factory(WarningSettings()).source == "mine.json"
+
+
+def test_shipped_default_model_loads_if_present():
+    path = learned.default_model_path()
+    if not path.exists():
+        pytest.skip("default model not built yet (scripts/build_default_model.py)")
+    r = learned.learned_rule_factory(WarningSettings())
+    assert r is not None and r.name == "model"
+
+
+def test_joins_the_engine_and_names_itself(model, tmp_path):
+    path = tmp_path / "m.json"
+    save_learned_model(model, path)
+    register_rule("model", learned.learned_rule_factory)
+    try:
+        rules = build_rules(WarningSettings(extra={"model": str(path)}))
+        verdict = evaluate(rules, reference(), [obs(20.0), obs(14.0, 1)], 1)
+    finally:
+        unregister_rule("model")
+    assert verdict.level == Level.CRITICAL
+    assert "model" in [f.rule for f in verdict.findings]
+    assert "model: learned model predicts 'collapse imminent'" in verdict.reason
+
+
+def test_ingest_stores_the_models_findings(model, tmp_path):
+    """The wiring the lead engineer does: the path in extra, the factory registered."""
+    from gprwarn.ingest import ingest_file
+    from gprwarn.store import open_store
+    from gprwarn.survey import write_survey
+
+    path = tmp_path / "m.json"
+    save_learned_model(model, path)
+    survey = site_survey(site_id="s", convergence=[0.0, 0.0, 1.5], sigma=0.02, seed=2)
+    write_survey(survey, tmp_path / "s.nc")
+    settings = WarningSettings(noise_samples=8, extra={"model": str(path)})
+    register_rule("model", learned.learned_rule_factory)
+    try:
+        with open_store(tmp_path / "db.sqlite") as store:
+            result = ingest_file(store, tmp_path / "s.nc", settings=settings)
+            assert result.status == "stored", result.message
+            last = store.summaries("s")[-1]
+    finally:
+        unregister_rule("model")
+    rules = [f["rule"] for f in last.findings]
+    assert "model" in rules
+    assert last.level == Level.CRITICAL
