@@ -77,3 +77,18 @@ def test_module_entry_point_help():
         "--calibration",
     ):
         assert option in result.stdout
+
+
+def test_unstable_run_exits_non_zero_and_writes_nothing(tmp_path, monkeypatch):
+    import synth.run
+    from synth.integrator import SimulationError
+
+    def unstable(*args, **kwargs):
+        raise SimulationError("simulation unstable during blast 3 at step 812 (dt = 2e-4 s)")
+
+    monkeypatch.setattr(synth.run, "simulate", unstable)
+    out = tmp_path / "x.nc"
+    result = CliRunner().invoke(main, ["blast", "--preset", "coarse", "--out", str(out)])
+    assert result.exit_code == 1
+    assert "step 812" in result.output and "nothing written" in result.output
+    assert not out.exists()
