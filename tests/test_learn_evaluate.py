@@ -1,0 +1,105 @@
+"""Scores, threshold calibration and baselines against hand-computed and brute-force values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_learn_model import make_sequence
+
+from gprwarn.learn import evaluate as ev
+from gprwarn.learn.model import train
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(0, 100, allow_nan=False), min_size=1, max_size=40),
+    st.floats(0, 1),
+)
+def test_calibrated_threshold_is_the_smallest_that_keeps_the_rate(values, rate):
+    t = ev.calibrate_threshold(values, rate)
+    x = np.asarray(values)
+    assert np.mean(x > t) <= rate + 1e-12
+    # brute force: no candidate threshold below t keeps the rate
+    for c in np.unique(x):
+        if c < t:
+            assert np.mean(x > c) > rate
+
+
+def test_calibration_edge_cases():
+    assert ev.calibrate_threshold([], 0.0) == math.inf
+    assert ev.calibrate_threshold([1.0, 2.0, 3.0], 0.0) == 3.0
+    assert ev.calibrate_threshold([1.0, 2.0, 3.0], 1.0) == -math.inf
+    assert ev.calibrate_threshold([1.0, np.nan, 3.0], 0.5) == 1.0
+
+
+def test_scores_by_hand():
+    quiet = make_sequence("quiet", 1, epochs=5)
+    falling = make_sequence("collapse", 2, epochs=5)
+    states = [np.zeros(5, dtype=np.int64), np.array([0, 1, 1, 2, 2])]
+    levels = [np.array([0, 0, 1, 0, 0]), np.array([0, 0, 1, 2, 1])]
+    s = ev.score("m", levels, states, [quiet, falling], [None, 3])
+    assert s.confusion.tolist() == [[5, 1, 0], [1, 1, 0], [0, 1, 1]]
+    assert s.imminent_critical == 0.5 and s.imminent_alarm == 1.0
+    assert s.quiet_false_alarm == 0.25 and s.quiet_epochs == 4  # reference left out
+    assert s.lead_alarm == [1] and s.lead_critical == [0]
+    assert s.mean_lead() == 1.0 and s.missed("critical") == 0
+    never = ev.score("m", [np.zeros(5, dtype=np.int64)], [states[1]], [falling], [3])
+    assert never.lead_alarm == [None] and never.missed() == 1
+    assert math.isnan(never.mean_lead())
+
+
+def test_displacement_statistic_by_hand():
+    seq = make_sequence("quiet", 3, epochs=3)
+    pos = np.zeros((3, 42, 2))
+    pos[1, 5] = [0.03, 0.04]  # 5 cm
+    pos[2, 7] = [0.0, -0.2]
+    pos[2, 8] = np.nan  # undetected blocks are left out
+    seq = type(seq)(**{**seq.__dict__, "region_positions": pos})
+    np.testing.assert_allclose(ev.displacement_statistic(seq), [0.0, 0.05 / 0.02, 0.2 / 0.02])
+
+
+def test_h1_fixed_is_the_studys_criterion():
+    seq = make_sequence("collapse", 4, epochs=8)
+    drops = [
+        (seq.reference.h1_longest_length - o.features["h1_longest_length"])
+        / seq.reference.h1_longest_length
+        for o in seq.observations
+    ]
+    expected = np.where(np.array(drops) > 0.006, 2, 0)
+    expected[0] = 0
+    np.testing.assert_array_equal(ev.h1_fixed_levels(seq), expected)
+
+
+@pytest.fixture(scope="module")
+def evaluation():
+    train_seqs = [make_sequence("collapse", s) for s in range(4)]
+    train_seqs += [make_sequence("quiet", 100 + s) for s in range(4)]
+    model = train(train_seqs)
+    held_out = [make_sequence("collapse", 50 + s) for s in range(3)]
+    held_out += [make_sequence("quiet", 150 + s, epochs=20) for s in range(3)]
+    return ev.evaluate_sequences(model, held_out)
+
+
+def test_evaluation_tables(evaluation, tmp_path):
+    assert len(evaluation.collapsing) == 3 and len(evaluation.quiet) == 3
+    assert set(evaluation.scores) == set(ev.METHODS)
+    m, d = evaluation.scores["model"], evaluation.scores["displacement"]
+    # the displacement alarm is calibrated to no more false alarms than the model's
+    assert d.quiet_false_alarm <= m.quiet_false_alarm + 1e-12
+    assert d.quiet_epochs == m.quiet_epochs == 3 * 19
+    for s in evaluation.scores.values():
+        assert s.confusion.sum() == 3 * 10 + 3 * 20
+        assert len(s.lead_alarm) == 3
+    text = ev.summary_table(evaluation)
+    assert text.count("\n") == 1 + len(ev.METHODS)
+    assert "collapse imminent" in ev.confusion_table(m)
+    assert ev.lead_table(evaluation).count("\n") == 1 + 3
+    data = ev.to_dict(evaluation)
+    assert data["methods"]["model"]["confusion"] == m.confusion.tolist()
+    png = tmp_path / "lead.png"
+    ev.plot_lead_times(evaluation, str(png))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
