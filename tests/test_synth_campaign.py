@@ -1,0 +1,132 @@
+"""Campaign plans (ranges, held-out bins, determinism), resumable runs, failures, the command."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from synth import campaign as cp
+
+
+def _bin(name, value):
+    low, high, log = cp.RANGES[name]
+    if log:
+        u = (math.log(value) - math.log(low)) / (math.log(high) - math.log(low))
+    else:
+        u = (value - low) / (high - low)
+    return min(int(u * cp.BINS), cp.BINS - 1)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31), st.integers(0, 2**31))
+def test_train_and_test_values_never_share_a_bin(seed_a, seed_b):
+    train = cp.plan(12, seed=seed_a, split="train")
+    test = cp.plan(12, seed=seed_b, split="test")
+    for name, (low, high, _) in cp.RANGES.items():
+        for spec in train:
+            v = getattr(spec, name)
+            assert low <= v <= high
+            assert _bin(name, v) % 2 == 0
+        for spec in test:
+            assert _bin(name, getattr(spec, name)) % 2 == 1
+
+
+def test_plan_is_deterministic_and_per_sequence():
+    a = cp.plan(8, seed=3, quiet_fraction=0.0)
+    assert a == cp.plan(8, seed=3, quiet_fraction=0.0)
+    assert a[:5] == cp.plan(5, seed=3, quiet_fraction=0.0)  # a spec depends on its index only
+    assert cp.plan(8, seed=4, quiet_fraction=0.0) != a
+    assert len({s.seed for s in a}) == 8
+
+
+def test_quiet_sequences():
+    specs = cp.plan(8, seed=1, blasts=5, quiet_fraction=0.25, quiet_epochs=30)
+    quiet = [s for s in specs if s.quiet]
+    assert [s.name for s in quiet] == ["quiet0000", "quiet0001"]
+    assert all(s.blasts == 0 and s.epochs == 30 for s in quiet)
+    assert all(s.blasts == 5 and s.epochs == 6 for s in specs if not s.quiet)
+    assert specs[0].attrs()["campaign_quiet"] == 0
+
+
+def test_bad_plans():
+    with pytest.raises(ValueError, match="split"):
+        cp.plan(2, seed=0, split="validation")
+    with pytest.raises(ValueError, match="quiet_fraction"):
+        cp.plan(2, seed=0, quiet_fraction=1.5)
+
+
+@pytest.fixture
+def fake_simulator(monkeypatch):
+    """Replace the simulation (minutes) by a tiny survey of the same name; count the calls."""
+    from monitor_sites import site_survey
+
+    from gprwarn.survey import write_survey
+
+    calls = []
+
+    def run(spec, out_dir):
+        calls.append(spec.name)
+        if spec.name == "seq0001" and monkeypatch_fail["on"]:
+            raise RuntimeError("blew up")
+        survey = site_survey(site_id=spec.name, convergence=[0.0] * spec.epochs, seed=spec.seed)
+        return str(write_survey(survey, f"{out_dir}/{spec.name}.nc"))
+
+    monkeypatch_fail = {"on": False}
+    monkeypatch.setattr(cp, "run_sequence", run)
+    return calls, monkeypatch_fail
+
+
+def test_rerun_skips_what_is_written(tmp_path, fake_simulator):
+    calls, _fail = fake_simulator
+    specs = cp.plan(4, seed=0, blasts=2)
+    progress = []
+    assert cp.run_campaign(specs, tmp_path, on_done=lambda *a: progress.append(a)) == {}
+    assert sorted(calls) == sorted(s.name for s in specs)
+    assert [p[3:] for p in progress] == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    (tmp_path / "seq0000.nc").unlink()
+    calls.clear()
+    cp.run_campaign(specs, tmp_path)
+    assert calls == ["seq0000"]
+    assert (tmp_path / "campaign.json").exists()
+
+
+def test_a_failed_sequence_does_not_stop_the_others(tmp_path, fake_simulator):
+    _calls, fail = fake_simulator
+    fail["on"] = True
+    failed = cp.run_campaign(cp.plan(3, seed=0, quiet_fraction=0.0), tmp_path)
+    assert failed == {"seq0001": "RuntimeError: blew up"}
+    assert sorted(p.name for p in tmp_path.glob("*.nc")) == ["seq0000.nc", "seq0002.nc"]
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_command(tmp_path, fake_simulator):
+    _calls, fail = fake_simulator
+    out = tmp_path / "c"
+    args = ["--sequences", "4", "--seed", "1", "--blasts", "2", "--out", str(out)]
+    result = CliRunner().invoke(cp.campaign, args)
+    assert result.exit_code == 0, result.output
+    assert "4 of 4 sequences" in result.output
+    result = CliRunner().invoke(cp.campaign, args)
+    assert "4 of 4 sequences already in" in result.output
+    fail["on"] = True
+    (out / "seq0001.nc").unlink()
+    result = CliRunner().invoke(cp.campaign, args)
+    assert result.exit_code == 1
+    assert "FAILED seq0001: RuntimeError: blew up" in result.output
+
+
+@pytest.mark.slow
+def test_a_real_quiet_site(tmp_path):
+    from gprwarn.survey import read_survey
+
+    spec = next(s for s in cp.plan(4, seed=9, blasts=1, quiet_epochs=3) if s.quiet)
+    path = cp.run_sequence(spec, tmp_path)
+    survey = read_survey(path)
+    assert survey.n_epochs == 3
+    assert survey.attrs["campaign_noise"] == pytest.approx(spec.noise)
+    assert np.ptp(survey.truth["truth_crown_displacement"]) == 0.0
