@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.metrics.pairwise import linear_kernel, polynomial_kernel, rbf_kernel
 from sklearn.utils.estimator_checks import parametrize_with_checks
+from threadpoolctl import threadpool_limits
 
 from gprwarn.lssvm import (
     JitterWarning,
@@ -20,6 +21,14 @@ from gprwarn.lssvm import (
     LSSVMRegressorCV,
 )
 from gprwarn.lssvm._base import loo_path
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _single_threaded_blas():
+    """The matrices here are tiny: BLAS threads would only fight the machine's other jobs."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
 
 # ---------------------------------------------------------------- references
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from threadpoolctl import threadpool_limits
 
 from gprwarn.lssvm import (
     LSSVMClassifier,
@@ -19,6 +20,14 @@ from gprwarn.lssvm import (
     load_model,
     save_model,
 )
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _single_threaded_blas():
+    """The matrices here are tiny: BLAS threads would only fight the machine's other jobs."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
 
 rng = np.random.default_rng(11)
 X = rng.normal(size=(40, 3)) + 1e6
