@@ -99,11 +99,26 @@ def test_round_trip_is_bit_identical_and_plain_json(model, sequences, tmp_path):
     save_learned_model(model, path)
     document = json.loads(path.read_text())  # plain JSON, nothing to unpickle
     assert document["learn"]["input_names"] == list(INPUT_NAMES)
-    loaded = load_learned_model(path)
     X, _, _ = training_set(sequences)
-    np.testing.assert_array_equal(loaded.decision_function(X), model.decision_function(X))
-    np.testing.assert_array_equal(loaded.predict(X), model.predict(X))
-    assert loaded.name == "model" and loaded.info == model.info
+    full = load_learned_model(path, full=True)
+    np.testing.assert_array_equal(full.decision_function(X), model.decision_function(X))
+    np.testing.assert_array_equal(full.predict(X), model.predict(X))
+    assert full.name == "model" and full.info == model.info
+
+
+def test_numpy_predictor_matches_the_estimator(model, sequences, tmp_path):
+    """What ingest uses (no scikit-learn import) against the LS-SVM's own decision values."""
+    path = tmp_path / "m.json"
+    save_learned_model(model, path)
+    light = load_learned_model(path)
+    assert type(light.estimator).__name__ == "RBFPredictor"
+    X, _, _ = training_set(sequences)
+    rng = np.random.default_rng(0)
+    X = np.vstack([X, X + rng.normal(0, 0.5, X.shape), 1e3 * rng.normal(size=(5, X.shape[1]))])
+    np.testing.assert_allclose(
+        light.decision_function(X), model.decision_function(X), rtol=1e-9, atol=1e-12
+    )
+    np.testing.assert_array_equal(light.predict(X), model.predict(X))
 
 
 def _rewrite(path, edit):
@@ -139,13 +154,17 @@ def test_refusals_name_the_field(model, tmp_path):
 
     _rewrite(fresh(), lambda d: d["fitted"].update(intercept_=[0.0, 0.0, 1.0]))
     with pytest.raises(ModelFileError, match="checksum"):
+        load_learned_model(path, full=True)
+    with pytest.raises(LearnedModelError, match="checksum: does not match"):
         load_learned_model(path)
 
     fresh().write_text(path.read_text()[:-40])
     with pytest.raises(ModelFileError, match="not valid JSON"):
+        load_learned_model(path, full=True)
+    with pytest.raises(LearnedModelError, match="not valid JSON"):
         load_learned_model(path)
 
-    with pytest.raises(ModelFileError, match="cannot be read"):
+    with pytest.raises(LearnedModelError, match="cannot be read"):
         load_learned_model(tmp_path / "absent.json")
 
 

@@ -186,8 +186,89 @@ def save_learned_model(model: LearnedModel, path: str | os.PathLike[str]) -> Non
         raise
 
 
-def load_learned_model(path: str | os.PathLike[str]) -> LearnedModel:
+class RBFPredictor:
+    """Decision values of a fitted RBF LS-SVM classifier from its model file, in numpy only.
+
+    ``ingest`` must not pay for importing scikit-learn (seconds on a busy
+    machine) to apply a model: this reads the estimator's stored arrays and
+    computes ``K(x, X_fit_) dual_coef_ + intercept_`` on the standardised
+    input, with ``K = exp(-|x - y|^2 / (2 sigma^2))`` as
+    :func:`gprwarn.lssvm._base.kernel_matrix` defines it. The distances are
+    taken from differences rather than sklearn's ``|x|^2 - 2x'y + |y|^2``, so
+    the two agree to rounding (about 1e-12 relative; tests compare them).
+    Prediction only: fitting stays with :mod:`gprwarn.lssvm`.
+    """
+
+    def __init__(self, params: dict[str, Any], fitted: dict[str, Any]):
+        self.X_fit_ = np.asarray(fitted["X_fit_"], dtype=np.float64)
+        self.x_mean_ = np.asarray(fitted["x_mean_"], dtype=np.float64)
+        self.x_scale_ = np.asarray(fitted["x_scale_"], dtype=np.float64)
+        self.classes_ = np.asarray(fitted["classes_"])
+        n = self.X_fit_.shape[0]
+        self.dual_coef_ = np.asarray(fitted["dual_coef_"], dtype=np.float64).reshape(n, -1)
+        self.intercept_ = np.atleast_1d(np.asarray(fitted["intercept_"], dtype=np.float64))
+        self.sigma_ = float(fitted.get("sigma_", params.get("sigma")))
+        self.n_features_in_ = int(fitted["n_features_in_"])
+        d = self.n_features_in_
+        if self.X_fit_.ndim != 2 or self.X_fit_.shape[1] != d:
+            raise ValueError(f"X_fit_ must have shape (samples, {d})")
+        if self.x_mean_.shape != (d,) or self.x_scale_.shape != (d,):
+            raise ValueError(f"x_mean_ and x_scale_ must have shape ({d},)")
+        k = 1 if len(self.classes_) == 2 else len(self.classes_)
+        if self.dual_coef_.shape[1] != k or self.intercept_.shape != (k,):
+            raise ValueError(f"dual_coef_ and intercept_ must have {k} column(s)")
+        if not (np.all(np.isfinite(self.X_fit_)) and self.sigma_ > 0 and np.all(self.x_scale_)):
+            raise ValueError("X_fit_ must be finite, sigma_ and x_scale_ non-zero")
+
+    def decision_function(self, X: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        Xs = (np.atleast_2d(np.asarray(X, dtype=np.float64)) - self.x_mean_) / self.x_scale_
+        d2 = np.sum((Xs[:, None, :] - self.X_fit_[None, :, :]) ** 2, axis=2)
+        out = np.exp(-0.5 / self.sigma_**2 * d2) @ self.dual_coef_ + self.intercept_
+        return out[:, 0] if len(self.classes_) == 2 else out
+
+    def predict(self, X: npt.ArrayLike) -> npt.NDArray:
+        scores = self.decision_function(X)
+        if scores.ndim == 1:
+            return self.classes_[(scores > 0).astype(int)]
+        return self.classes_[np.argmax(scores, axis=1)]
+
+
+def _check_lssvm_part(file: str, document: dict[str, Any]) -> None:
+    """The LS-SVM file's own checks that prediction relies on, without importing it."""
+    for key in ("format", "format_version", "estimator", "params", "fitted", "checksum"):
+        if key not in document:
+            raise LearnedModelError(file, key, "is missing")
+    if document["format"] != "gprwarn.lssvm" or document["format_version"] != 1:
+        raise LearnedModelError(file, "format", "must be gprwarn.lssvm version 1")
+    # The same canonical form as gprwarn.lssvm.io, so an edit anywhere is caught.
+    body = {k: document[k] for k in ("format", "format_version", "estimator", "params", "fitted")}
+    try:
+        text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    except ValueError:
+        raise LearnedModelError(file, "fitted", "holds a non-finite number") from None
+    if document["checksum"] != "sha256:" + hashlib.sha256(text.encode()).hexdigest():
+        raise LearnedModelError(
+            file, "checksum", "does not match the content (the file was edited or corrupted)"
+        )
+    if document["estimator"] not in ("LSSVMClassifier", "LSSVMClassifierCV"):
+        raise LearnedModelError(file, "estimator", "must be an LS-SVM classifier")
+    params, fitted = document["params"], document["fitted"]
+    if params.get("kernel") != "rbf" or params.get("n_components") is not None:
+        raise LearnedModelError(file, "params", "the fast predictor reads exact RBF models only")
+    for key in ("X_fit_", "x_mean_", "x_scale_", "classes_", "dual_coef_", "intercept_"):
+        if key not in fitted:
+            raise LearnedModelError(file, f"fitted.{key}", "is missing")
+
+
+def load_learned_model(path: str | os.PathLike[str], *, full: bool = False) -> LearnedModel:
     """Read a model file written by :func:`save_learned_model`.
+
+    Parameters
+    ----------
+    full
+        Load the scikit-learn estimator through :func:`gprwarn.lssvm.load_model`
+        (to refit or inspect it). By default the model is an
+        :class:`RBFPredictor`, which needs numpy only: what ``ingest`` uses.
 
     Raises
     ------
@@ -195,13 +276,29 @@ def load_learned_model(path: str | os.PathLike[str]) -> LearnedModel:
         When the file is missing, malformed or edited, or its inputs are not
         the ones this gprwarn computes (another input version).
     gprwarn.lssvm.ModelFileError
-        When the LS-SVM part of the file is refused.
+        With ``full``, when the LS-SVM part of the file is refused.
     """
-    from gprwarn.lssvm import load_model
-
     file = str(path)
-    estimator = load_model(path)  # checks the estimator's fields and their checksum
-    document = json.loads(Path(path).read_text())
+    if full:
+        from gprwarn.lssvm import load_model
+
+        estimator = load_model(path)  # checks the estimator's fields and their checksum
+    try:
+        document = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise LearnedModelError(file, "(file)", f"cannot be read: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise LearnedModelError(
+            file, "(file)", f"is not valid JSON (truncated or corrupted?): {exc}"
+        ) from None
+    if not isinstance(document, dict):
+        raise LearnedModelError(file, "(file)", "must hold one JSON object")
+    if not full:
+        _check_lssvm_part(file, document)
+        try:
+            estimator = RBFPredictor(document["params"], document["fitted"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LearnedModelError(file, "fitted", f"is malformed: {exc}") from None
     learn = document.get("learn")
     if not isinstance(learn, dict):
         raise LearnedModelError(file, "learn", "is missing: not a gprwarn learned-model file")
