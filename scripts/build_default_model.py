@@ -1,0 +1,108 @@
+"""Build the shipped default model: fixed-seed campaign, training, gprwarn/data/default_model.json.
+
+    python scripts/build_default_model.py --jobs 2
+
+The campaign is resumable (``--campaign`` keeps it; a rerun simulates only
+what is missing), so a rebuild after a change of the inputs or labels costs
+the training only. Prints the time of each step and what loading the model
+adds to an ingest (measured in fresh interpreters, after the imports ingest
+itself needs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: The default model's campaign: fixed seed, training bins of every parameter range.
+CAMPAIGN = {
+    "sequences": 32,
+    "seed": 2026,
+    "blasts": 10,
+    "quiet_fraction": 0.25,
+    "quiet_epochs": 20,
+    "split": "train",
+}
+
+_LOAD_PROBE = """
+import sys, time
+import gprwarn.ingest, gprwarn.store, gprwarn.rules
+from gprwarn.topology import barcodes, features
+t = time.perf_counter()
+from gprwarn.learn.rule import load_rule
+load_rule(sys.argv[1])
+print((time.perf_counter() - t) * 1e3)
+"""
+
+
+def load_cost_ms(path: Path, cached_bytecode: bool) -> float:
+    """Milliseconds ``load_rule`` adds in a fresh interpreter that has ingest's imports."""
+    env = dict(os.environ)
+    if cached_bytecode:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(ROOT / "build" / "pycache")
+    runs = []
+    for _ in range(3):
+        out = subprocess.run(
+            [sys.executable, "-c", _LOAD_PROBE, str(path)],
+            env=env,
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+        runs.append(float(out.stdout.strip()))
+    return min(runs)
+
+
+def main() -> None:
+    from gprwarn.learn.inputs import load_sequences
+    from gprwarn.learn.model import save_learned_model, train
+    from synth.campaign import plan, progress_line, run_campaign
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--campaign", type=Path, default=ROOT / "build" / "campaigns" / "train")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument(
+        "--out", type=Path, default=ROOT / "gprwarn" / "data" / "default_model.json"
+    )
+    args = parser.parse_args()
+
+    start = time.perf_counter()
+    specs = plan(**CAMPAIGN)
+    failed = run_campaign(specs, args.campaign, jobs=args.jobs, on_done=progress_line)
+    if failed:
+        sys.exit(f"campaign sequences failed: {failed}")
+    t_campaign = time.perf_counter() - start
+
+    start = time.perf_counter()
+    sequences = load_sequences(
+        [str(args.campaign / f"{s.name}.nc") for s in specs], jobs=args.jobs
+    )
+    t_features = time.perf_counter() - start
+    start = time.perf_counter()
+    model = train(sequences, name="model")
+    t_train = time.perf_counter() - start
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    save_learned_model(model, args.out)
+
+    print(f"campaign: {len(specs)} sequences in {args.campaign} ({t_campaign:.0f} s this run)")
+    print(f"ingest (region, noise band, barcodes) of the campaign: {t_features:.1f} s")
+    print(f"training (LOO selection over the grid + refit): {t_train:.1f} s")
+    print(f"model: {model.info}")
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1024:.0f} KiB)")
+    print(
+        "loading it adds to an ingest: "
+        f"{load_cost_ms(args.out, cached_bytecode=True):.1f} ms with cached bytecode "
+        f"(an installed package), {load_cost_ms(args.out, cached_bytecode=False):.1f} ms "
+        "compiling the modules (PYTHONDONTWRITEBYTECODE=1)"
+    )
+
+
+if __name__ == "__main__":
+    main()
