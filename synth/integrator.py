@@ -299,7 +299,10 @@ class Model:
         p = self.pairs
         sel = np.flatnonzero(awake_mask[p.i] | awake_mask[p.j])
         sub = p.take(sel)
-        nodes = np.unique(np.concatenate([np.flatnonzero(awake_mask), sub.i, sub.j]))
+        in_nodes = awake_mask.copy()
+        in_nodes[sub.i] = True
+        in_nodes[sub.j] = True
+        nodes = np.flatnonzero(in_nodes)
         local = np.full(self.n, -1, dtype=np.int64)
         local[nodes] = np.arange(len(nodes))
         sub.i = local[sub.i]
