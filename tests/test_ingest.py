@@ -94,6 +94,8 @@ def test_one_file_region_features_and_levels(tmp_path, closing_file):
     first_warning = levels.index(Level.WARNING)
     assert all(x in (Level.WARNING, Level.CRITICAL) for x in levels[first_warning:])
     assert levels.index(Level.CRITICAL) > first_warning
+    # CRITICAL before the rock has moved 1 m into the opening.
+    assert CLOSING[levels.index(Level.CRITICAL)] < 1.0
 
 
 def test_same_file_is_unchanged_and_same_epochs_are_skipped(tmp_path, closing_file):
@@ -344,3 +346,48 @@ def test_quiet_simulated_site_never_leaves_ok_over_50_epochs(tmp_path):
         assert ingest_file(store, out).status == STORED
         levels = _levels(store, "quiet50")
     assert len(levels) == 50 and set(levels) == {Level.OK}
+
+
+def _leaves_band(survey: Survey, region_ids: np.ndarray) -> int | None:
+    """The first epoch whose longest H1 bar is beyond its noise band, computed apart.
+
+    Straight from the file (not the store), with an independent, larger band
+    estimate (256 perturbations, another seed) than the 64 ingest uses.
+    """
+    from gprwarn.ingest import reference_index
+    from gprwarn.rules import estimate_noise_band
+    from gprwarn.topology import barcodes, features, region_cloud
+
+    ref = reference_index(survey)
+    lengths = []
+    for i in range(survey.n_epochs):
+        cloud, _ = region_cloud(survey.positions[i], survey.block_ids, region_ids)
+        lengths.append(features(barcodes(cloud))["h1_longest_length"])
+    cloud, _ = region_cloud(survey.positions[ref], survey.block_ids, region_ids)
+    band = estimate_noise_band(cloud, survey.uncertainty(ref), samples=256, seed=2024)
+    drops = (lengths[ref] - np.asarray(lengths)) / lengths[ref]
+    beyond = np.nonzero(drops > band.drop_high)[0]
+    return int(beyond[0]) if beyond.size else None
+
+
+@pytest.fixture(scope="module")
+def blast_sample(tmp_path_factory):
+    from gprwarn.survey import read_survey
+
+    path = SAMPLES / "blast20.nc"
+    survey = read_survey(path)
+    db = tmp_path_factory.mktemp("blast") / "db.sqlite"
+    with open_store(db) as store:
+        assert ingest_file(store, path).status == STORED  # default settings, as shipped
+        site = store.get_site(survey.site_id)
+        levels = [Level(s.level) for s in store.summaries(survey.site_id)]
+    return survey, site, levels
+
+
+def test_blast_sample_warns_no_later_than_one_epoch_after_the_band(blast_sample):
+    survey, site, levels = blast_sample
+    leave = _leaves_band(survey, site.region_ids)
+    assert leave is not None, "the longest H1 bar never leaves its noise band"
+    raised = [i for i, x in enumerate(levels) if x in (Level.WARNING, Level.CRITICAL)]
+    assert raised and raised[0] <= leave + 1
+    assert all(x == Level.OK for x in levels[: raised[0]])
