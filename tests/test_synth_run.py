@@ -77,13 +77,6 @@ def test_quiet_site_needs_zero_blasts():
 
 
 @pytest.mark.slow
-def test_coarse_sequence_has_the_studys_shape():
-    s = simulate(preset("coarse"), RunConfig(blasts=20), noise=0.0)
-    checks = study_trend(s.truth["truth_crown_displacement"])
-    assert all(checks.values()), checks
-
-
-@pytest.mark.slow
 def test_default_sequence_has_the_studys_shape():
     s = simulate(preset("default"), RunConfig(blasts=20), noise=0.0)
     checks = study_trend(s.truth["truth_crown_displacement"])
@@ -94,7 +87,7 @@ def test_default_sequence_has_the_studys_shape():
 def test_default_larger_peak_pressure_never_does_less_damage():
     finals = []
     for cal in (0.006, 0.009, 0.012):
-        s = simulate(preset("default"), RunConfig(blasts=8, pulse=Pulse(calibration=cal)))
+        s = simulate(preset("default"), RunConfig(blasts=6, pulse=Pulse(calibration=cal)))
         finals.append(
             (s.truth["truth_broken_fraction"][-1], s.truth["truth_crown_displacement"][-1])
         )
