@@ -193,11 +193,10 @@ def main() -> None:
             approx = run_case("ripser n_perm=n/10", n, repeat, tmp)
             rows.append(("ripser n_perm=n/10", approx, f"{approx['time']:.3g}", approx["peak_mb"]))
             for name, result, seconds, peak in rows:
-                ratio = (
-                    f"{mark}{dense_seconds / exact['time']:.0f}x"
-                    if name == "gprwarn exact"
-                    else ""
-                )
+                ratio = ""
+                if name == "gprwarn exact":
+                    speedup = dense_seconds / exact["time"]
+                    ratio = f"{mark}{speedup:.2f}x" if speedup < 10 else f"{mark}{speedup:.0f}x"
                 if result is None or name.startswith("gprwarn"):
                     errors = ("reference", "reference", "0/0") if result is not None else ("",) * 3
                 else:
@@ -216,6 +215,7 @@ def main() -> None:
                 )
     load = os.getloadavg()
     print(f"# load average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    print("# vs dense: dense ripser time / gprwarn exact time on the same cloud")
 
 
 if __name__ == "__main__":
