@@ -44,12 +44,18 @@ def test_scores_by_hand():
     s = ev.score("m", levels, states, [quiet, falling], [None, 3])
     assert s.confusion.tolist() == [[5, 1, 0], [1, 1, 0], [0, 1, 1]]
     assert s.imminent_critical == 0.5 and s.imminent_alarm == 1.0
+    assert s.damaged_critical == 0.0 and s.spared == "0 of 0"
     assert s.quiet_false_alarm == 0.25 and s.quiet_epochs == 4  # reference left out
     assert s.lead_alarm == [1] and s.lead_critical == [0]
     assert s.mean_lead() == 1.0 and s.missed("critical") == 0
     never = ev.score("m", [np.zeros(5, dtype=np.int64)], [states[1]], [falling], [3])
     assert never.lead_alarm == [None] and never.missed() == 1
     assert math.isnan(never.mean_lead())
+    standing = np.array([0, 1, 1, 1, 1])  # damaged, never collapses
+    over = ev.score("m", [np.array([0, 2, 1, 1, 0])], [standing], [falling], [None])
+    assert over.damaged_critical == 0.25 and over.spared == "0 of 1"
+    calm = ev.score("m", [np.array([0, 1, 1, 1, 0])], [standing], [falling], [None])
+    assert calm.damaged_critical == 0.0 and calm.spared == "1 of 1"
 
 
 def test_displacement_statistic_by_hand():

@@ -7,6 +7,8 @@ Every method gives each epoch a level (OK, WARNING, CRITICAL); the scores are:
   CRITICAL its "collapse imminent", so the table is its confusion matrix);
 - **detection**: the share of collapse-imminent epochs given CRITICAL, and
   given any alarm (WARNING or CRITICAL);
+- **over-warning**: the share of damaged epochs given CRITICAL, and how many
+  blast sequences that never collapse were kept below CRITICAL throughout;
 - **false alarms**: the share of the quiet sequences' epochs (the reference
   epoch left out: every method is 0 there by construction) given any alarm;
 - **lead time** per collapsing sequence: the collapse epoch
@@ -128,6 +130,8 @@ class MethodScore:
     confusion: npt.NDArray[np.int64]  # (3 true states, 3 levels)
     imminent_critical: float
     imminent_alarm: float
+    damaged_critical: float
+    spared: str
     quiet_false_alarm: float
     quiet_epochs: int
     lead_alarm: list[int | None]
@@ -189,11 +193,22 @@ def score(
             lead_alarm.append(_lead(lv, c, seq.reference_index, 1))
             lead_critical.append(_lead(lv, c, seq.reference_index, 2))
     quiet_all = np.concatenate(quiet_alarms) if quiet_alarms else np.empty(0, dtype=bool)
+    damaged = [lv[st == labels.State.DAMAGED] for lv, st in zip(levels, states, strict=True)]
+    damaged_all = np.concatenate(damaged) if damaged else np.empty(0, dtype=np.int64)
+    # Blast sequences that never collapse: did the method keep them below CRITICAL?
+    standing = [
+        lv[np.arange(len(lv)) != seq.reference_index]
+        for lv, st, seq, c in zip(levels, states, sequences, collapses, strict=True)
+        if c is None and not np.all(st == labels.State.STABLE)
+    ]
+    spared = sum(int(np.all(lv < 2)) for lv in standing)
     return MethodScore(
         method=method,
         confusion=confusion,
         imminent_critical=float(np.mean(imminent_all >= 2)) if imminent_all.size else math.nan,
         imminent_alarm=float(np.mean(imminent_all >= 1)) if imminent_all.size else math.nan,
+        damaged_critical=float(np.mean(damaged_all >= 2)) if damaged_all.size else math.nan,
+        spared=f"{spared} of {len(standing)}",
         quiet_false_alarm=float(np.mean(quiet_all)) if quiet_all.size else math.nan,
         quiet_epochs=int(quiet_all.size),
         lead_alarm=lead_alarm,
@@ -292,14 +307,16 @@ def summary_table(ev: Evaluation) -> str:
     """One row per method (markdown)."""
     rows = [
         "| method | imminent epochs CRITICAL | imminent epochs any alarm | quiet epochs "
-        "with an alarm | mean lead, first alarm (missed) | mean lead, first CRITICAL (missed) |",
-        "|---|---|---|---|---|---|",
+        "with an alarm | damaged epochs CRITICAL | non-collapsing blast sequences never "
+        "CRITICAL | mean lead, first alarm (missed) | mean lead, first CRITICAL (missed) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name in METHODS:
         s = ev.scores[name]
         rows.append(
             f"| {name} | {_pct(s.imminent_critical)} | {_pct(s.imminent_alarm)} | "
-            f"{_pct(s.quiet_false_alarm)} of {s.quiet_epochs} | "
+            f"{_pct(s.quiet_false_alarm)} of {s.quiet_epochs} | {_pct(s.damaged_critical)} | "
+            f"{s.spared} | "
             f"{_num(s.mean_lead('alarm'))} ({s.missed('alarm')}) | "
             f"{_num(s.mean_lead('critical'))} ({s.missed('critical')}) |"
         )
@@ -339,6 +356,8 @@ def to_dict(ev: Evaluation) -> dict[str, Any]:
         out["methods"][name] = {
             "imminent_critical": s.imminent_critical,
             "imminent_alarm": s.imminent_alarm,
+            "damaged_critical": s.damaged_critical,
+            "non_collapsing_spared": s.spared,
             "quiet_false_alarm": s.quiet_false_alarm,
             "quiet_epochs": s.quiet_epochs,
             "mean_lead_alarm": s.mean_lead("alarm"),
