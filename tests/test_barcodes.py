@@ -316,3 +316,16 @@ def test_rigid_motion_invariance(
     # 1e6 m shifts cost coordinates ~1e-10 m; rounding can flip float32-noise-length bars.
     assert_same(a0, b0, rtol=1e-6)
     assert_same(significant(a1, 40.0), significant(b1, 40.0), rtol=1e-5)
+
+
+def test_threshold_raising_alone_reaches_the_full_answer(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Without the hole guess the first cut is t_birth, far below the opening's death:
+    # the stopping rule alone must raise the cut until no H1 class is alive.
+    module = importlib.import_module("gprwarn.topology.barcodes")
+    monkeypatch.setattr(module, "_hole_guess", lambda graph, t: 0.0)
+    points = jittered_grid(400, seed=17)
+    assert rips_threshold(points) < 8.0
+    ours = barcodes(points)
+    reference = dense_reference(points)
+    assert_same(ours[1], reference[1])
+    assert ours[1][:, 1].max() > 15.0  # the opening's bar, found only after raising
