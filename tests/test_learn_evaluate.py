@@ -109,3 +109,36 @@ def test_evaluation_tables(evaluation, tmp_path):
     png = tmp_path / "lead.png"
     ev.plot_lead_times(evaluation, str(png))
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_evaluate_command(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+    from test_learn_model import _ring_file
+
+    from gprwarn.cli import main
+    from gprwarn.learn.model import save_learned_model
+
+    seqs = [make_sequence("collapse", s) for s in range(3)]
+    seqs += [make_sequence("quiet", 10 + s) for s in range(3)]
+    model = tmp_path / "m.json"
+    save_learned_model(train(seqs), model)
+    data = tmp_path / "data"
+    data.mkdir()
+    _ring_file(data / "a.nc", "collapse", 1)
+    _ring_file(data / "b.nc", "quiet", 2)
+    result = CliRunner().invoke(main, ["evaluate", str(data), "--model", str(model)])
+    assert result.exit_code == 0, result.output
+    assert "2 sequences: 1 collapsing, 1 quiet" in result.output
+    for name in ev.METHODS:
+        assert f"{name}: true state against level" in result.output
+    result = CliRunner().invoke(main, ["evaluate", str(data), "--model", str(model), "--json"])
+    doc = json.loads(result.output)
+    assert doc["collapsing"] == 1 and set(doc["methods"]) == set(ev.METHODS)
+    assert sum(map(sum, doc["methods"]["model"]["confusion"])) == 5 + 4
+
+    model.write_text("{}")
+    result = CliRunner().invoke(main, ["evaluate", str(data), "--model", str(model)])
+    assert result.exit_code == 1
+    assert "INVALID" in result.output and "m.json" in result.output

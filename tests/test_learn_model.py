@@ -179,3 +179,51 @@ def test_failed_save_leaves_nothing(model, tmp_path, monkeypatch):
         save_learned_model(broken, path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
+
+
+def _ring_file(path, kind, seed):
+    import dataclasses
+
+    from monitor_sites import site_survey
+
+    from gprwarn.survey import write_survey
+
+    conv = [0.0, 0.0, 0.0, 0.0] if kind == "quiet" else [0.0, 0.2, 0.5, 0.9, 1.4]
+    survey = site_survey(site_id=f"{kind}{seed}", convergence=conv, sigma=0.02, seed=seed)
+    broken = np.zeros(len(conv)) if kind == "quiet" else np.linspace(0.0, 0.2, len(conv))
+    truth = {**survey.truth, "truth_broken_fraction": broken}
+    write_survey(dataclasses.replace(survey, truth=truth), path)
+    return path
+
+
+def test_train_command(tmp_path):
+    from click.testing import CliRunner
+
+    from gprwarn.cli import main
+
+    _ring_file(tmp_path / "a.nc", "collapse", 1)
+    _ring_file(tmp_path / "b.nc", "quiet", 2)
+    out = tmp_path / "model.json"
+    result = CliRunner().invoke(main, ["train", str(tmp_path), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "2 sequences, 9 epochs" in result.output
+    assert load_learned_model(out).name == "model"
+
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    from monitor_sites import site_survey
+
+    from gprwarn.survey import write_survey
+
+    write_survey(site_survey(site_id="x", convergence=[0.0, 0.1]), bare / "x.nc")
+    result = CliRunner().invoke(main, ["train", str(bare), "-o", str(tmp_path / "no.json")])
+    assert result.exit_code == 1
+    assert "truth_broken_fraction: missing" in result.output
+    assert not (tmp_path / "no.json").exists()
+
+    from pathlib import Path
+
+    broken = Path(__file__).parent / "data" / "broken" / "missing_y.nc"
+    result = CliRunner().invoke(main, ["train", str(broken), "-o", str(tmp_path / "no.json")])
+    assert result.exit_code == 1
+    assert "REJECTED" in result.output and "missing_y.nc: y" in result.output
