@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from synth.blast import STUDY_PEAK_PRESSURE, Pulse
+from synth.campaign import campaign
 from synth.integrator import SimulationError
 from synth.scene import PRESETS, preset
 from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig
@@ -109,3 +110,6 @@ def blast(
 
     write(survey, out)
     click.echo(f"wrote {out} ({survey.n_epochs} epochs, {survey.n_blocks} blocks)")
+
+
+main.add_command(campaign)
