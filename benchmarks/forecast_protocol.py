@@ -105,10 +105,10 @@ def relative_error(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return 100 * np.mean(rel, axis=0)
 
 
-def run(history: np.ndarray) -> dict[str, np.ndarray]:
+def run(history: np.ndarray, **params) -> dict[str, np.ndarray]:
     """Predictions of epochs 16-20 by every method, each (5, n_features)."""
     train = history[:TRAIN]
-    model = FeatureForecaster().fit(train)
+    model = FeatureForecaster(**params).fit(train)
     h = np.arange(1, TEST + 1)[:, None]
     out = {
         "lssvm_5": model.predict(TEST),
@@ -119,7 +119,7 @@ def run(history: np.ndarray) -> dict[str, np.ndarray]:
     for t in range(TRAIN, TRAIN + TEST):
         seen = history[:t]
         roll.append(model.predict(1, context=seen)[0])
-        refit.append(FeatureForecaster().fit(seen).predict(1)[0])
+        refit.append(FeatureForecaster(**params).fit(seen).predict(1)[0])
         last.append(seen[-1])
         linear.append(2 * seen[-1] - seen[-2])
     out |= {"lssvm_roll": np.array(roll), "refit_roll": np.array(refit)}
@@ -132,6 +132,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--survey", type=Path, default=None)
     parser.add_argument("--synthetic", action="store_true")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic site")
+    parser.add_argument(
+        "--selection", choices=("min", "one_se"), default="min", help="FeatureForecaster rule"
+    )
+    parser.add_argument(
+        "--no-naive", action="store_true", help="LS-SVM candidates only (no persistence/drift)"
+    )
     args = parser.parse_args(argv)
 
     sample = ROOT / "samples" / "blast20.nc"
@@ -153,12 +159,13 @@ def main(argv: list[str] | None = None) -> int:
     history = history[: TRAIN + TEST]
     finite = np.all(np.isfinite(history), axis=0)
     truth = history[TRAIN:]
-    preds = run(history[:, finite])
+    preds = run(history[:, finite], selection=args.selection, naive=not args.no_naive)
     errors = {k: np.full(history.shape[1], np.nan) for k in preds}
     for k, p in preds.items():
         errors[k][finite] = relative_error(p, truth[:, finite])
 
     print(f"source: {source}; train epochs 0-{TRAIN - 1}, predict {TRAIN}-{TRAIN + TEST - 1}")
+    print(f"FeatureForecaster(selection={args.selection!r}, naive={not args.no_naive})")
     print("mean relative error over the 5 predicted epochs, percent (study bound in brackets)")
     cols = [
         "lssvm_5",

@@ -15,13 +15,17 @@ with ``f`` an LS-SVM regressor (:class:`gprwarn.lssvm.LSSVMRegressorCV`).
 Predicting *changes* rather than levels matters for extrapolation: a
 degrading site leaves the range of levels it was trained on, and an RBF model
 far from its data returns its bias, which here is the mean change, that is, a
-drift, not a jump back to the training mean. Candidate models are the RBF and
-the linear kernel, each with and without the current level as an input, each
-over a grid of ``(gamma, sigma)``; per feature the candidate with the smallest
-closed-form leave-one-out error is kept (no refits, no look at the future).
-The linear kernel on the changes alone contains both naive trends: a large
-``gamma`` with ``d_{t+1} = d_t`` is linear extrapolation, a small one the
-mean drift.
+drift, not a jump back to the training mean.
+
+Candidates, per feature: persistence (change 0) and drift (the mean change),
+which need no fit, and the LS-SVM with the RBF and with the linear kernel,
+each with and without the current level as an input, each over a grid of
+``(gamma, sigma)``. All are scored by their closed-form leave-one-out
+residuals of the next change (no refits, no look at the future); the default
+keeps the smallest mean squared residual, ``selection="one_se"`` the simplest
+candidate within one standard error of it. Persistence and drift are offered
+so that the forecaster never keeps a model that its own leave-one-out error
+finds worse than a naive one.
 
 A multi-step forecast is recursive: each predicted change is appended to the
 context and feeds the next step.
@@ -69,6 +73,24 @@ def _inputs(levels: FloatArray, lags: int, use_level: bool) -> FloatArray:
     return np.column_stack(rows)
 
 
+def _select(residuals: list[FloatArray], rule: str) -> int:
+    """Index of the chosen candidate, given each one's leave-one-out residuals.
+
+    The one-standard-error rule: the first (simplest) candidate whose mean
+    squared residual is within one standard error of the smallest one. With a
+    dozen samples the winner's leave-one-out score is optimistic (it won a
+    search over hundreds of grid points), and a single jump of the feature
+    dominates every score; the rule then prefers the simpler explanation.
+    """
+    scores = np.array([np.mean(r**2) for r in residuals])
+    best = int(np.argmin(scores))
+    if rule == "min":
+        return best
+    squares = residuals[best] ** 2
+    se = float(np.std(squares, ddof=1) / np.sqrt(len(squares))) if len(squares) > 1 else 0.0
+    return int(np.flatnonzero(scores <= scores[best] + se)[0])
+
+
 class FeatureForecaster(BaseEstimator):
     """Forecast every feature of a site's history with a per-feature LS-SVM on changes.
 
@@ -86,16 +108,27 @@ class FeatureForecaster(BaseEstimator):
         Whether the current level is an input; "auto" tries both.
     coverage : float, default=0.9
         Nominal coverage of the prediction intervals, in (0, 1).
+    naive : bool, default=True
+        Also offer the two parameter-free candidates: persistence (change 0)
+        and drift (the mean change).
+    selection : {"min", "one_se"}, default="min"
+        "min": the candidate with the smallest mean squared leave-one-out
+        residual. "one_se": the simplest candidate within one standard error
+        of that minimum (complexity order: persistence, drift, linear,
+        linear+level, rbf, rbf+level).
 
     Attributes
     ----------
     n_features_in_ : int
     history_ : ndarray of shape (n_epochs, n_features)
         The training history (the default context of :meth:`predict`).
-    models_ : list of LSSVMRegressorCV
-        The chosen model of each feature.
-    kernels_ : list of str
-        Its kernel.
+    models_ : list of LSSVMRegressorCV or None
+        The chosen LS-SVM of each feature; None for persistence or drift.
+    chosen_ : list of str
+        The chosen candidate: "persistence", "drift", "linear",
+        "linear+level", "rbf" or "rbf+level".
+    drift_ : ndarray of shape (n_features,)
+        The constant change of a drift candidate (0.0 otherwise).
     use_level_ : ndarray of bool, shape (n_features,)
         Whether it takes the level as an input.
     loo_rmse_ : ndarray of shape (n_features,)
@@ -110,6 +143,8 @@ class FeatureForecaster(BaseEstimator):
         kernels: Sequence[str] = ("rbf", "linear"),
         use_level: bool | str = "auto",
         coverage: float = 0.9,
+        naive: bool = True,
+        selection: str = "min",
     ) -> None:
         self.lags = lags
         self.gammas = gammas
@@ -117,6 +152,8 @@ class FeatureForecaster(BaseEstimator):
         self.kernels = kernels
         self.use_level = use_level
         self.coverage = coverage
+        self.naive = naive
+        self.selection = selection
 
     def _check_history(self, history: npt.ArrayLike, what: str) -> FloatArray:
         values = np.asarray(history, dtype=np.float64)
@@ -155,6 +192,8 @@ class FeatureForecaster(BaseEstimator):
             raise ValueError(f"lags must be an integer >= 1, got {self.lags!r}")
         if not 0 < self.coverage < 1:
             raise ValueError(f"coverage must be in (0, 1), got {self.coverage!r}")
+        if self.selection not in ("one_se", "min"):
+            raise ValueError(f"selection must be 'one_se' or 'min', got {self.selection!r}")
         if self.use_level not in ("auto", True, False):
             raise ValueError(f"use_level must be 'auto', True or False, got {self.use_level!r}")
         kernels = tuple(self.kernels)
@@ -171,27 +210,35 @@ class FeatureForecaster(BaseEstimator):
                 f"got {n_epochs}: too few epochs to learn from"
             )
         levels_options = (False, True) if self.use_level == "auto" else (bool(self.use_level),)
-        self.models_: list[LSSVMRegressorCV] = []
-        self.kernels_: list[str] = []
+        self.models_: list[LSSVMRegressorCV | None] = []
+        self.chosen_: list[str] = []
+        drift = np.zeros(n_features)
         use_level = np.zeros(n_features, dtype=bool)
         rmse = np.zeros(n_features)
         for j in range(n_features):
-            best: tuple[float, LSSVMRegressorCV, str, bool] | None = None
+            # sample t: inputs at epoch t, target the change to epoch t + 1
+            target = np.diff(values[:, j])[self.lags :]
+            n = len(target)
+            # (name, model, level input, leave-one-out residuals), simplest first
+            candidates: list[tuple[str, LSSVMRegressorCV | None, bool, FloatArray]] = []
+            if self.naive:
+                candidates.append(("persistence", None, False, target))
+                candidates.append(("drift", None, False, (target - target.mean()) * n / (n - 1)))
             for kernel in kernels:
                 for with_level in levels_options:
-                    # sample t: inputs at epoch t, target the change to epoch t + 1
                     X = _inputs(values[:, j], self.lags, with_level)[:-1]
-                    target = np.diff(values[:, j])[self.lags :]
                     model = LSSVMRegressorCV(gammas=self.gammas, sigmas=self.sigmas, kernel=kernel)
                     model.fit(X, target)
-                    # ties (a constant feature scores 0 everywhere) keep the first candidate
-                    if best is None or model.best_score_ < best[0]:
-                        best = (model.best_score_, model, kernel, with_level)
-            assert best is not None
-            self.models_.append(best[1])
-            self.kernels_.append(best[2])
-            use_level[j] = best[3]
-            rmse[j] = np.sqrt(best[0])
+                    name = kernel + ("+level" if with_level else "")
+                    candidates.append((name, model, with_level, model.loo_residuals_))
+            pick = _select([c[3] for c in candidates], self.selection)
+            name, model, with_level, residuals = candidates[pick]
+            self.models_.append(model)
+            self.chosen_.append(name)
+            drift[j] = target.mean() if name == "drift" else 0.0
+            use_level[j] = with_level
+            rmse[j] = np.sqrt(np.mean(residuals**2))
+        self.drift_ = drift
         self.use_level_ = use_level
         self.loo_rmse_ = rmse
         self.history_ = values
@@ -239,6 +286,9 @@ class FeatureForecaster(BaseEstimator):
             raise ValueError(f"context needs at least lags + 1 = {self.lags + 1} epochs")
         out = np.empty((steps, self.n_features_in_))
         for j, model in enumerate(self.models_):
+            if model is None:  # persistence or drift: a constant change
+                out[:, j] = values[-1, j] + self.drift_[j] * np.arange(1, steps + 1)
+                continue
             series = list(values[-(self.lags + 1) :, j])
             for h in range(steps):
                 x = _inputs(np.asarray(series[-(self.lags + 1) :]), self.lags, self.use_level_[j])

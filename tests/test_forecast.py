@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from threadpoolctl import threadpool_limits
 
-from gprwarn.forecast import FeatureForecaster, min_epochs
+from gprwarn.forecast import FeatureForecaster, _select, min_epochs
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -28,6 +28,25 @@ def test_linear_trends_and_constants_are_continued_exactly():
     np.testing.assert_allclose(pred, expected, rtol=1e-10, atol=1e-10)
     # a noise-free trend has zero leave-one-out error, so a zero-width interval
     np.testing.assert_allclose(upper - lower, 0.0, atol=1e-9)
+    # the simplest exact explanations: a constant change, and no change
+    assert model.chosen_[0] == "drift" and model.chosen_[1] == "persistence"
+    assert model.drift_[0] == pytest.approx(2.0)
+
+
+def test_selection_rules():
+    simple = np.array([1.0, -1.0, 1.0, -1.0])  # mean square 1.0
+    flexible = np.array([0.1, -0.1, 0.1, 1.9])  # mean square 0.91, its squares' SE 0.90
+    assert _select([simple, flexible], "min") == 1
+    assert _select([simple, flexible], "one_se") == 0
+    tight = np.array([0.1, -0.1, 0.1, -0.1])  # mean square 0.01, SE 0: no simpler one is close
+    assert _select([simple, tight], "one_se") == 1
+
+
+def test_naive_candidates_can_be_switched_off():
+    t = np.arange(12.0)
+    model = FeatureForecaster(naive=False).fit((1.0 + 0.5 * t)[:, None])
+    assert model.chosen_[0] in ("rbf", "rbf+level", "linear", "linear+level")
+    np.testing.assert_allclose(model.predict(2)[:, 0], [7.0, 7.5], rtol=1e-9)
 
 
 def test_learns_a_decaying_change_better_than_both_naive_baselines():
@@ -81,6 +100,7 @@ def test_non_finite_history_names_the_feature_and_epoch():
         ({"coverage": 1.0}, "coverage must be"),
         ({"use_level": "yes"}, "use_level must be"),
         ({"kernels": ("poly",)}, "kernels must be"),
+        ({"selection": "best"}, "selection must be"),
     ],
 )
 def test_bad_parameters_are_named(params, message):
