@@ -329,3 +329,15 @@ def test_threshold_raising_alone_reaches_the_full_answer(monkeypatch: pytest.Mon
     reference = dense_reference(points)
     assert_same(ours[1], reference[1])
     assert ours[1][:, 1].max() > 15.0  # the opening's bar, found only after raising
+
+
+def test_two_stray_blocks_far_out_are_exact_or_a_clear_error() -> None:
+    # Two stray blocks 2 km out and 1 km apart, each nearest its own corner of the
+    # cloud: both bridging edges are RNG edges and only one is an EMST edge, so a real
+    # H1 class is born 2 km out and the exact cut has to reach it.
+    points = np.r_[jittered_grid(150, seed=18), [[2000.0, -500.0], [2000.0, 500.0]]]
+    ours = barcodes(points)
+    assert_same(ours[1], dense_reference(points)[1])
+    assert ours[1][:, 0].max() > 1900.0
+    with pytest.raises(ValueError, match=r"edges, over the budget of 1000\. Groups"):
+        barcodes(points, max_edges=1000)

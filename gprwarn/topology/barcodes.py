@@ -78,13 +78,17 @@ _RANK_TOLERANCE = 1e-10
 #: Up to this many distinct blocks the dense matrix of the full filtration costs less
 #: than building the sparse one (measured crossover: 60-80 blocks); both are exact.
 DENSE_MAX = 60
+#: Default edge budget of the sparse matrix (about 2 GB inside ripser).
+MAX_EDGES = 10_000_000
 #: Factor by which the threshold grows when H1 classes are still alive at it.
 _GROWTH = 1.25
 
 __all__ = ["barcodes", "rips_threshold"]
 
 
-def barcodes(points: npt.ArrayLike, maxdim: int = 1) -> list[npt.NDArray[np.float64]]:
+def barcodes(
+    points: npt.ArrayLike, maxdim: int = 1, *, max_edges: int = MAX_EDGES
+) -> list[npt.NDArray[np.float64]]:
     """Exact Vietoris-Rips persistence diagrams H0..H_maxdim of a point cloud.
 
     Parameters
@@ -94,6 +98,9 @@ def barcodes(points: npt.ArrayLike, maxdim: int = 1) -> list[npt.NDArray[np.floa
     maxdim : {0, 1}
         Highest homology dimension. Survey scenes are 2-D: nothing of
         dimension 2 is ever built.
+    max_edges : int
+        Budget for the sparse matrix handed to ripser (about 200 bytes an
+        edge). Exceeding it is an error rather than a swap storm.
 
     Returns
     -------
@@ -106,7 +113,11 @@ def barcodes(points: npt.ArrayLike, maxdim: int = 1) -> list[npt.NDArray[np.floa
     Raises
     ------
     ValueError
-        If ``points`` is not a finite 2-D array or ``maxdim`` is not 0 or 1.
+        If ``points`` is not a finite 2-D array, ``maxdim`` is not 0 or 1, or
+        the exact H1 needs more than ``max_edges`` edges. That happens when
+        groups of blocks lie far apart (say two stray blocks next to each other
+        hundreds of metres out): the edges bridging them can give birth to H1
+        classes, so the cut must reach their length.
 
     Notes
     -----
@@ -131,7 +142,7 @@ def barcodes(points: npt.ArrayLike, maxdim: int = 1) -> list[npt.NDArray[np.floa
         mst_lengths = graph.mst_lengths
         # A flat cloud (the Delaunay graph of a line) or fewer than 4 blocks: no H1 class.
         has_h1 = maxdim and len(unique) >= 4 and graph.points.shape[1] > 1
-        h1 = _h1(graph) if has_h1 else empty
+        h1 = _h1(graph, max_edges) if has_h1 else empty
 
     h0 = np.zeros((n, 2), dtype=np.float64)
     h0[: n - 1, 1] = np.concatenate([np.zeros(n_duplicates), np.sort(mst_lengths)])
@@ -423,7 +434,7 @@ def _minmax_triangulation(polygon: npt.NDArray[np.float64]) -> float:
     return float(f[0, k - 1])
 
 
-def _h1(graph: _Graph) -> npt.NDArray[np.float64]:
+def _h1(graph: _Graph, max_edges: int) -> npt.NDArray[np.float64]:
     from ripser import ripser  # heavy import; commands that never compute barcodes skip it
 
     pts = graph.points
@@ -439,7 +450,16 @@ def _h1(graph: _Graph) -> npt.NDArray[np.float64]:
     while True:
         t = min(t, diameter)
         # A hair above t: the kd-tree's rounding must not drop the edge that sets t.
-        pairs = tree.query_pairs(t * (1 + 1e-9), output_type="ndarray")
+        reach = t * (1 + 1e-9)
+        n_edges = (int(tree.count_neighbors(tree, reach)) - m) // 2
+        if n_edges > max_edges:
+            raise ValueError(
+                f"exact H1 of this cloud of {m} distinct blocks needs every pair within "
+                f"{t:.6g} m: {n_edges} edges, over the budget of {max_edges}. Groups of "
+                "blocks far apart (outliers?) make such long edges give birth to H1 "
+                "classes; drop the outlying blocks or compute each group on its own"
+            )
+        pairs = tree.query_pairs(reach, output_type="ndarray")
         lengths = np.linalg.norm(pts[pairs[:, 0]] - pts[pairs[:, 1]], axis=1)
         sparse = coo_matrix((lengths, (pairs[:, 0], pairs[:, 1])), shape=(m, m))
         h1 = ripser(sparse, distance_matrix=True, maxdim=1)["dgms"][1]
