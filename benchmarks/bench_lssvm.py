@@ -11,7 +11,8 @@ samples. Every model gets the same inputs (standardised on the training set)
 and the same hyperparameters where they correspond: RBF width sigma
 (``gamma_sklearn = 1 / (2 sigma^2)``), LS-SVM ``gamma`` = KernelRidge
 ``1/alpha`` = SVR ``C``; SVR's epsilon is 0.1 * sd(y). KernelRidge has no bias,
-so it gets centred targets. Times are the best of several runs for small n.
+so it gets centred targets. Times are the best of 5 rounds (n <= 1000), 3
+(n = 5000) or 1 (n = 20000), each round timing every model once.
 
 Table 1: fit and predict time, test RMSE, and the time ratios to KernelRidge.
 ``lssvm`` computes the closed-form leave-one-out residuals as part of its fit,
@@ -79,7 +80,7 @@ def fit_table(sizes: list[int], landmarks: list[int]) -> None:
     rbf = 0.5 / SIGMA**2
     for n in sizes:
         X, y, Xt, yt = data(n)
-        repeats = 5 if n <= 1000 else 1
+        repeats = 5 if n <= 1000 else (3 if n <= 5000 else 1)
         exact = n <= 5000
         models: list[tuple[str, object, bool]] = []
         if exact:
@@ -102,11 +103,21 @@ def fit_table(sizes: list[int], landmarks: list[int]) -> None:
             models.append((f"fixed-{m}", fixed, False))
         base_fit = base_pred = None
         exact_pred = None
-        for name, model, centred in models:
-            target = y - y_mean if centred else y
-            t_fit, _ = timed(lambda m=model, X=X, t=target: m.fit(X, t), repeats)
-            t_pred, pred = timed(lambda m=model, Xt=Xt: m.predict(Xt), repeats)
-            pred = pred + y_mean if centred else pred
+        # Rounds over all models rather than repeats of one, so that a burst of load from
+        # the machine's other jobs does not fall on one model only; best of the rounds.
+        fit_t = {name: np.inf for name, _, _ in models}
+        pred_t = dict(fit_t)
+        preds: dict[str, np.ndarray] = {}
+        for _ in range(repeats):
+            for name, model, centred in models:
+                target = y - y_mean if centred else y
+                t, _ = timed(lambda m=model, X=X, t=target: m.fit(X, t), 1)
+                fit_t[name] = min(fit_t[name], t)
+                t, pred = timed(lambda m=model, Xt=Xt: m.predict(Xt), 1)
+                pred_t[name] = min(pred_t[name], t)
+                preds[name] = pred + y_mean if centred else pred
+        for name, _, _ in models:
+            t_fit, t_pred, pred = fit_t[name], pred_t[name], preds[name]
             if name == "KernelRidge":
                 base_fit, base_pred = t_fit, t_pred
             if name == "lssvm":
