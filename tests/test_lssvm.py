@@ -193,6 +193,8 @@ def test_skipping_loo_leaves_the_model_unchanged(data):
         lean = LSSVMRegressor(n_components=n_components, random_state=0, compute_loo=False)
         lean.fit(X, y)
         assert not hasattr(lean, "loo_residuals_")
+        full.set_params(compute_loo=False).fit(X, y)
+        assert not hasattr(full, "loo_residuals_")
         np.testing.assert_array_equal(lean.dual_coef_, full.dual_coef_)
         np.testing.assert_array_equal(lean.predict(X), full.predict(X))
 

@@ -73,6 +73,7 @@ class LSSVMClassifier(ClassifierMixin, LSSVMBase, BaseEstimator):
         binary = len(self.classes_) == 2
         self.dual_coef_ = self._alpha[:, 0] if binary else self._alpha
         self.intercept_ = float(self._b[0]) if binary else self._b
+        vars(self).pop("loo_residuals_", None)  # a refit without LOO must not keep stale ones
         if self._loo is not None:
             self.loo_residuals_ = self._loo[:, 0] if binary else self._loo
         del self._alpha, self._b, self._loo

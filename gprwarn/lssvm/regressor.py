@@ -104,6 +104,7 @@ class LSSVMRegressor(RegressorMixin, LSSVMBase, BaseEstimator):
         one = y.ndim == 1
         self.dual_coef_ = dual[:, 0] if one else dual
         self.intercept_ = float(b[0]) if one else b
+        vars(self).pop("loo_residuals_", None)  # a refit without LOO must not keep stale ones
         if self._loo is not None:
             loo = self._loo * self.y_scale_
             self.loo_residuals_ = loo[:, 0] if one else loo
