@@ -180,16 +180,32 @@ def test_assessments_and_latest(store):
 
 def test_begin_immediate_takes_the_write_lock_at_begin(tmp_path):
     path = tmp_path / "s.sqlite"
-    first = SQLiteStore(path)
+    SQLiteStore(path).close()
+    other = sqlite3.connect(path, isolation_level=None)  # a writer that ignores the lock file
+    other.execute("BEGIN IMMEDIATE")
     second = SQLiteStore(path, busy_timeout=0.2)
+    started = time.perf_counter()
+    # A deferred BEGIN would succeed here and fail only at its first write.
+    with pytest.raises(sqlite3.OperationalError, match="locked"), second.transaction():
+        pass
+    assert time.perf_counter() - started >= 0.15  # it waited in the busy handler
+    assert second.site_ids() == []  # WAL: readers are not blocked by the writer
+    other.execute("ROLLBACK")
+    with second.transaction():
+        second.put_site(_site())
+    second.close()
+
+
+def test_writers_queue_on_the_lock_file_and_time_out_clearly(tmp_path):
+    path = tmp_path / "s.sqlite"
+    first, second = SQLiteStore(path), SQLiteStore(path, busy_timeout=0.2)
     with first.transaction():
         started = time.perf_counter()
-        # A deferred BEGIN would succeed here and fail only at its first write.
-        with pytest.raises(sqlite3.OperationalError, match="locked"), second.transaction():
-            pass
-        assert time.perf_counter() - started >= 0.15  # it waited in the busy handler
-        assert second.site_ids() == []  # WAL: readers are not blocked by the writer
-    with second.transaction():
+        with pytest.raises(StoreError, match=r"database is locked.*s\.sqlite\.lock"):
+            with second.transaction():
+                pass
+        assert time.perf_counter() - started >= 0.2
+    with second.transaction():  # released at commit
         second.put_site(_site())
     first.close()
     second.close()

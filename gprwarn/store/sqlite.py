@@ -8,6 +8,13 @@ Why these settings:
   lock first, so a second writer waits in the busy handler (``busy_timeout``)
   instead of failing with "database is locked" when a deferred
   read-then-write transaction tries to upgrade its lock.
+- Writers of one store also queue on an advisory lock file (``flock`` on
+  ``<store>.lock``, POSIX only) before ``BEGIN IMMEDIATE``. SQLite's busy
+  handler polls with sleeps that grow to 100 ms, so two busy ingest processes
+  would spend most of their time asleep; the kernel wakes a ``flock`` waiter
+  the moment the lock is released. The kernel also drops the lock of a
+  killed process, so SIGKILL never leaves it held. Other SQLite clients that
+  ignore the lock file are still serialised by SQLite itself.
 - ``synchronous = NORMAL``: in WAL mode a crash of the process (even SIGKILL)
   or of the OS cannot corrupt the file; a power cut may lose the last
   committed transactions, which the next ``ingest`` of the same files puts
@@ -34,6 +41,11 @@ from gprwarn.store.base import (
     Store,
     StoreError,
 )
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: SQLite's busy handler alone serialises writers
+    fcntl = None  # type: ignore[assignment]
 
 if TYPE_CHECKING:
     import numpy as np
@@ -132,6 +144,9 @@ class SQLiteStore(Store):
     ):
         self.path = Path(path)
         self._in_transaction = False
+        self._lock_file: Any = None
+        self._lock_path: Path | None = None
+        self._busy_timeout = busy_timeout
         if not self.path.exists() and not create:
             target = ":memory:"
         else:
@@ -142,6 +157,7 @@ class SQLiteStore(Store):
                     f"{self.path}: cannot create the store's directory: {exc}"
                 ) from None
             target = str(self.path)
+            self._lock_path = self.path.with_name(self.path.name + ".lock")
         try:
             # isolation_level=None: no implicit BEGIN; every write opens its own
             # BEGIN IMMEDIATE in transaction().
@@ -190,17 +206,45 @@ class SQLiteStore(Store):
     def transaction(self) -> Iterator[None]:
         if self._in_transaction:
             raise StoreError("transactions do not nest")
-        self._conn.execute("BEGIN IMMEDIATE")
-        self._in_transaction = True
+        self._lock()
         try:
-            yield
-        except BaseException:
-            self._conn.execute("ROLLBACK")
-            raise
-        else:
-            self._conn.execute("COMMIT")
+            self._conn.execute("BEGIN IMMEDIATE")
+            self._in_transaction = True
+            try:
+                yield
+            except BaseException:
+                self._conn.execute("ROLLBACK")
+                raise
+            else:
+                self._conn.execute("COMMIT")
+            finally:
+                self._in_transaction = False
         finally:
-            self._in_transaction = False
+            self._unlock()
+
+    def _lock(self) -> None:
+        if fcntl is None or self._lock_path is None:
+            return
+        if self._lock_file is None:
+            self._lock_file = open(self._lock_path, "a+b")  # kept open for the store's life
+        # Poll finely (0.5 ms) rather than block, so a writer that hangs holding
+        # the lock turns into a clear error after busy_timeout, as SQLite's would.
+        deadline = _time.monotonic() + self._busy_timeout
+        while True:
+            try:
+                fcntl.flock(self._lock_file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return
+            except BlockingIOError:
+                if _time.monotonic() > deadline:
+                    raise StoreError(
+                        f"{self.path}: database is locked: another writer has held "
+                        f"{self._lock_path.name} for more than {self._busy_timeout:g} s"
+                    ) from None
+                _time.sleep(0.0005)
+
+    def _unlock(self) -> None:
+        if self._lock_file is not None:
+            fcntl.flock(self._lock_file.fileno(), fcntl.LOCK_UN)
 
     def _require_transaction(self) -> None:
         if not self._in_transaction:
@@ -412,3 +456,6 @@ class SQLiteStore(Store):
 
     def close(self) -> None:
         self._conn.close()
+        if self._lock_file is not None:
+            self._lock_file.close()
+            self._lock_file = None
