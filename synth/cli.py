@@ -88,8 +88,11 @@ def blast(
     def on_epoch(e: Epoch) -> None:
         if bar_state.pop("open", False):
             sys.stderr.write("\r" + " " * 50 + "\r")
+        index = bar_state.get("epochs", 0)
+        bar_state["epochs"] = index + 1  # type: ignore[operator]
         click.echo(
-            f"epoch {e.event:2d}: crown displacement {e.crown_displacement:.4f} m, "
+            f"epoch {index:2d} (blast {e.event}): "
+            f"crown displacement {e.crown_displacement:.4f} m, "
             f"max {e.max_displacement:.4f} m, broken fraction {e.broken_fraction:.4f}"
         )
 
