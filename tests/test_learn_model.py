@@ -227,3 +227,27 @@ def test_train_command(tmp_path):
     result = CliRunner().invoke(main, ["train", str(broken), "-o", str(tmp_path / "no.json")])
     assert result.exit_code == 1
     assert "REJECTED" in result.output and "missing_y.nc: y" in result.output
+
+
+def test_operating_point_keeps_out_of_site_false_alarms(model, sequences):
+    """Brute force: refit without each fold of sites, score its stable epochs, count alarms."""
+    from sklearn.model_selection import GroupKFold
+
+    from gprwarn.learn.model import FALSE_ALARM_TARGET, OPERATING_FOLDS, alarm_scores
+    from gprwarn.lssvm import LSSVMClassifier
+
+    X, y, groups = training_set(sequences)
+    est = model.estimator
+    warn = np.empty(len(y))
+    crit = np.empty(len(y))
+    for fit_idx, held in GroupKFold(n_splits=min(OPERATING_FOLDS, 8)).split(X, y, groups):
+        part = LSSVMClassifier(gamma=est.gamma_, sigma=est.sigma_).fit(X[fit_idx], y[fit_idx])
+        warn[held], crit[held] = alarm_scores(part.decision_function(X[held]), part.classes_)
+    stable = y == State.STABLE
+    point = model.operating_point
+    assert np.mean(warn[stable] > point["warning"]) <= FALSE_ALARM_TARGET
+    assert np.mean(crit[stable] > point["critical"]) <= FALSE_ALARM_TARGET
+    # and it is the smallest such threshold: one of the stable epochs' own scores
+    assert np.isclose(warn[stable], point["warning"], rtol=1e-9).any()
+    states, _, _ = model.assess(X)
+    assert set(np.unique(states)) <= {0, 1, 2}

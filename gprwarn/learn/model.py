@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Sequence
@@ -73,6 +74,27 @@ class LearnedModel:
     input_version: int = INPUT_VERSION
     trend_epochs: int = TREND_EPOCHS
     info: dict[str, Any] = field(default_factory=dict)
+    operating_point: dict[str, float] = field(
+        default_factory=lambda: {"warning": 0.0, "critical": 0.0}
+    )
+
+    def state_scores(self, X: npt.ArrayLike) -> tuple[npt.NDArray, npt.NDArray]:
+        """``(warning score, critical score)`` of input rows (see :func:`alarm_scores`)."""
+        return alarm_scores(self.decision_function(X), self.estimator.classes_)
+
+    def assess(self, X: npt.ArrayLike) -> tuple[npt.NDArray[np.int64], npt.NDArray, npt.NDArray]:
+        """States at the model's operating point, and the two scores.
+
+        Collapse imminent where the critical score passes its threshold, else
+        damaged where the warning score passes its own, else stable.
+        """
+        warn, crit = self.state_scores(X)
+        states = np.where(
+            crit > self.operating_point["critical"],
+            labels.State.COLLAPSE_IMMINENT,
+            np.where(warn > self.operating_point["warning"], labels.State.DAMAGED, 0),
+        ).astype(np.int64)
+        return states, warn, crit
 
     def predict(self, X: npt.ArrayLike) -> npt.NDArray[np.int64]:
         """Damage states (:class:`~gprwarn.learn.labels.State` values) of input rows."""
@@ -81,6 +103,99 @@ class LearnedModel:
     def decision_function(self, X: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """The LS-SVM's decision values (one column per state for three states)."""
         return np.asarray(self.estimator.decision_function(np.atleast_2d(X)), dtype=np.float64)
+
+
+#: False-alarm rate the operating point allows on the training epochs labelled stable.
+FALSE_ALARM_TARGET = 0.01
+#: Folds of sites for the out-of-site decisions the operating point is set on.
+OPERATING_FOLDS = 8
+
+
+def decision_matrix(decision: npt.ArrayLike, classes: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Decision values as one column per state (stable, damaged, imminent); -inf if unseen."""
+    d = np.asarray(decision, dtype=np.float64)
+    classes = np.asarray(classes).tolist()
+    out = np.full((len(d), len(labels.State)), -np.inf)
+    if len(classes) == 2:  # one column: positive means classes[1]
+        d = d.reshape(len(d), -1)[:, 0]
+        out[:, classes[0]], out[:, classes[1]] = -d, d
+    else:
+        for j, c in enumerate(classes):
+            out[:, c] = d[:, j]
+    return out
+
+
+def alarm_scores(
+    decision: npt.ArrayLike, classes: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """How far an epoch is from stable, and from collapse imminent, in decision units.
+
+    ``warning = max(d_damaged, d_imminent) - d_stable`` and
+    ``critical = d_imminent - max(d_stable, d_damaged)``; the plain argmax
+    classifier alarms where they are above 0.
+    """
+    m = decision_matrix(decision, classes)
+    with np.errstate(invalid="ignore"):
+        warn = np.maximum(m[:, 1], m[:, 2]) - m[:, 0]
+        crit = m[:, 2] - np.maximum(m[:, 0], m[:, 1])
+    return warn, crit
+
+
+def out_of_site_decisions(
+    estimator: Any,
+    X: npt.NDArray[np.float64],
+    y: npt.NDArray[np.int64],
+    groups: npt.NDArray[np.int64],
+    folds: int = OPERATING_FOLDS,
+) -> npt.NDArray[np.float64]:
+    """Decision values of every training epoch from a model that saw none of its site's epochs.
+
+    The epochs of one site are alike (same rock, same survey), so the
+    leave-one-epoch-out decisions are optimistic for a new site: the
+    operating point is set on these instead. Sites are dealt to ``folds``
+    folds (``GroupKFold``); each fold is refitted with the selected
+    ``(gamma, sigma)``; a fold whose training part lacks a state keeps the
+    full model's decisions for it (a state never seen cannot be predicted).
+    """
+    from sklearn.model_selection import GroupKFold
+
+    from gprwarn.lssvm import LSSVMClassifier
+
+    classes = np.asarray(estimator.classes_)
+    width = 1 if len(classes) == 2 else len(classes)
+    out = np.asarray(estimator.decision_function(X), dtype=np.float64).reshape(len(X), width)
+    k = min(folds, len(np.unique(groups)))
+    if k < 2:
+        return out
+    for fit_idx, held_idx in GroupKFold(n_splits=k).split(X, y, groups):
+        if not np.array_equal(np.unique(y[fit_idx]), classes):
+            continue
+        part = LSSVMClassifier(
+            gamma=estimator.gamma_, sigma=estimator.sigma_, compute_loo=False
+        ).fit(X[fit_idx], y[fit_idx])
+        out[held_idx] = np.asarray(part.decision_function(X[held_idx])).reshape(-1, width)
+    return out
+
+
+def operating_point(
+    decisions: npt.NDArray[np.float64],
+    classes: npt.ArrayLike,
+    y: npt.NDArray[np.int64],
+    target: float = FALSE_ALARM_TARGET,
+) -> dict[str, float]:
+    """Thresholds of the two scores that keep the stable epochs' false alarms at ``target``.
+
+    ``decisions`` are out-of-site decision values (:func:`out_of_site_decisions`).
+    """
+    from gprwarn.learn.evaluate import calibrate_threshold
+
+    warn, crit = alarm_scores(decisions, classes)
+    stable = y == labels.State.STABLE
+    point = {"false_alarm_target": target}
+    for key, score in (("warning", warn), ("critical", crit)):
+        t = calibrate_threshold(score[stable], target) if stable.any() else math.nan
+        point[key] = float(t) if math.isfinite(t) else 0.0  # nothing to calibrate: argmax
+    return point
 
 
 def training_set(
@@ -125,10 +240,12 @@ def train(
     """
     from gprwarn.lssvm import LSSVMClassifierCV
 
-    X, y, _ = training_set(sequences)
+    X, y, groups = training_set(sequences)
     sigmas = [f * np.sqrt(X.shape[1]) for f in sigma_factors]
     estimator = LSSVMClassifierCV(gammas=tuple(gammas), sigmas=sigmas)
     estimator.fit(X, y)
+    decisions = out_of_site_decisions(estimator, X, y, groups)
+    point = operating_point(decisions, estimator.classes_, y)
     counts = {labels.State(s).label: int((y == s).sum()) for s in np.unique(y)}
     info = {
         "sequences": len(sequences),
@@ -138,7 +255,7 @@ def train(
         "sigma": float(estimator.sigma_),
         "loo_error": float(estimator.best_score_),
     }
-    return LearnedModel(estimator, name=name, info=info)
+    return LearnedModel(estimator, name=name, info=info, operating_point=point)
 
 
 def _label_definition() -> dict[str, float]:
@@ -176,6 +293,7 @@ def save_learned_model(model: LearnedModel, path: str | os.PathLike[str]) -> Non
             "states": [s.label for s in labels.State],
             "labels": _label_definition(),
             "info": model.info,
+            "operating_point": model.operating_point,
         }
         learn["checksum"] = _learn_checksum(learn)
         document["learn"] = learn
@@ -331,6 +449,14 @@ def load_learned_model(path: str | os.PathLike[str], *, full: bool = False) -> L
     known = {s.value for s in labels.State}
     if not set(np.asarray(estimator.classes_).tolist()) <= known:
         raise LearnedModelError(file, "fitted.classes_", f"must be states among {sorted(known)}")
+    point = learn.get("operating_point")
+    if not isinstance(point, dict) or not all(
+        isinstance(point.get(k), int | float) and math.isfinite(point[k])
+        for k in ("warning", "critical")
+    ):
+        raise LearnedModelError(
+            file, "learn.operating_point", "must give finite 'warning' and 'critical' thresholds"
+        )
     name = learn.get("name")
     if not isinstance(name, str) or not name:
         raise LearnedModelError(file, "learn.name", "must be a non-empty string")
@@ -341,4 +467,5 @@ def load_learned_model(path: str | os.PathLike[str], *, full: bool = False) -> L
         input_version=int(learn["input_version"]),
         trend_epochs=int(learn.get("trend_epochs", TREND_EPOCHS)),
         info=dict(learn.get("info", {})),
+        operating_point=point,
     )

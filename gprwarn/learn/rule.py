@@ -1,8 +1,10 @@
 """The learned model as a warning rule of the monitoring core.
 
-A site's epochs are classified into damage states by the model; the state
-becomes a level: ``damaged`` -> WARNING, ``collapse imminent`` -> CRITICAL,
-``stable`` -> nothing to say. Findings carry the model's name as their rule
+A site's epochs are classified into damage states by the model at its
+operating point (thresholds on two decision scores chosen in training for a
+1 % false-alarm rate on stable epochs); the state becomes a level:
+``damaged`` -> WARNING, ``collapse imminent`` -> CRITICAL, ``stable`` ->
+nothing to say. Findings carry the model's name as their rule
 (``"model"`` for the shipped default), so the level shown says the model
 raised it, and the predicted state in their reason.
 
@@ -67,19 +69,22 @@ class LearnedRule:
         x = epoch_inputs(reference, history, index)
         if not all(math.isfinite(v) for v in x):
             return None  # no barcode to read: the coverage rule speaks for such epochs
-        decision = self.model.decision_function(x)[0]
-        state = int(self.model.predict(x)[0])
+        states, warn, crit = self.model.assess(x)
+        state = int(states[0])
         level = STATE_LEVELS.get(state)
         if level is None:
             return None
-        score = float(decision[list(self.model.estimator.classes_).index(state)])
+        key = "critical" if state == 2 else "warning"
+        score = float(crit[0] if state == 2 else warn[0])
+        threshold = float(self.model.operating_point[key])
         return Finding(
             self.name,
             level,
             f"learned model predicts '{_STATE_LABELS[state]}' "
-            f"(decision {score:.2f}{', ' + self.source if self.source else ''})",
+            f"({key} score {score:.2f} > {threshold:.2f}"
+            f"{', ' + self.source if self.source else ''})",
             score,
-            0.0,
+            threshold,
         )
 
 
