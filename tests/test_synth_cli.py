@@ -34,7 +34,7 @@ def test_quiet_site_writes_noise_only_epochs(tmp_path):
         ],
     )
     assert result.exit_code == 0, result.output
-    assert "epoch  0: crown displacement" in result.output
+    assert "epoch  2 (blast 0): crown displacement" in result.output
     s = read_survey(out)
     assert s.site_id == "quiet" and s.n_epochs == 3 and (s.events == 0).all()
     assert s.position_sigma == 0.05
