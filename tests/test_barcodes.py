@@ -339,5 +339,11 @@ def test_two_stray_blocks_far_out_are_exact_or_a_clear_error() -> None:
     ours = barcodes(points)
     assert_same(ours[1], dense_reference(points)[1])
     assert ours[1][:, 0].max() > 1900.0
-    with pytest.raises(ValueError, match=r"edges, over the budget of 1000\. Groups"):
+    with pytest.raises(ValueError, match=r"over the budget of 1000 \(H1 classes are born"):
         barcodes(points, max_edges=1000)
+
+
+def test_a_large_hole_over_the_edge_budget_is_a_clear_error() -> None:
+    points = jittered_grid(2000, seed=19, hole=60.0)
+    with pytest.raises(ValueError, match=r"over the budget of 20000 \(a hole some"):
+        barcodes(points, max_edges=20_000)

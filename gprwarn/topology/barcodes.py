@@ -396,9 +396,14 @@ def _region_bound(
         tail.append(simplices[outer, (k + 1) % 3])
         head.append(simplices[outer, (k + 2) % 3])
     tails, heads = np.concatenate(tail), np.concatenate(head)
-    fallback = float(pdist(pts[np.unique(np.concatenate([tails, heads]))]).max())
+    boundary = pts[np.unique(np.concatenate([tails, heads]))]
+    # The cone bound (the boundary's diameter; for a huge boundary its bounding box).
+    if len(boundary) > 2000:
+        fallback = float(np.linalg.norm(np.ptp(boundary, axis=0)))
+    else:
+        fallback = float(pdist(boundary).max())
     if len(np.unique(tails)) != len(tails) or len(tails) > 400:
-        return fallback  # a pinched or very long boundary: the cone bound (its diameter)
+        return fallback  # a pinched or very long boundary
     successor = dict(zip(tails.tolist(), heads.tolist(), strict=True))
     best = 0.0
     while successor:
@@ -453,11 +458,16 @@ def _h1(graph: _Graph, max_edges: int) -> npt.NDArray[np.float64]:
         reach = t * (1 + 1e-9)
         n_edges = (int(tree.count_neighbors(tree, reach)) - m) // 2
         if n_edges > max_edges:
+            why = (
+                "H1 classes are born that far out: groups of blocks lie far apart "
+                "(outliers?); drop the outlying blocks or compute each group on its own"
+                if (int(tree.count_neighbors(tree, graph.t_birth)) - m) // 2 > max_edges
+                else f"a hole some {t:.3g} m across must be seen to die; compute a "
+                "region around it (select_region) rather than the whole cloud"
+            )
             raise ValueError(
                 f"exact H1 of this cloud of {m} distinct blocks needs every pair within "
-                f"{t:.6g} m: {n_edges} edges, over the budget of {max_edges}. Groups of "
-                "blocks far apart (outliers?) make such long edges give birth to H1 "
-                "classes; drop the outlying blocks or compute each group on its own"
+                f"{t:.6g} m: {n_edges} edges, over the budget of {max_edges} ({why})"
             )
         pairs = tree.query_pairs(reach, output_type="ndarray")
         lengths = np.linalg.norm(pts[pairs[:, 0]] - pts[pairs[:, 1]], axis=1)
