@@ -41,6 +41,8 @@ from gprwarn.store import Assessment, EpochRecord, SiteRecord, Store, open_store
 
 #: What ``ingest`` did with one file.
 STORED, UNCHANGED, REJECTED = "stored", "unchanged", "rejected"
+#: Only inside a parallel batch: put off until the site's reference epoch is in.
+DEFERRED = "deferred"
 
 
 @dataclass(frozen=True)
@@ -278,6 +280,7 @@ def ingest_file(
     *,
     replace: bool = False,
     settings: WarningSettings | None = None,
+    defer_new_site: bool = False,
 ) -> FileResult:
     """Ingest one survey file in one transaction; never raises for a bad file.
 
@@ -289,6 +292,10 @@ def ingest_file(
         Overwrite stored epochs whose content differs (otherwise the file is refused).
     settings
         Warning settings for a site this file creates; an existing site keeps its own.
+    defer_new_site
+        Do not create a site from a file without an ``event = 0`` epoch; return
+        ``"deferred"`` instead. A parallel batch uses it so that the site's
+        reference is its event-0 epoch whichever worker finishes first.
     """
     from gprwarn.survey import SurveyError, read_survey
 
@@ -307,6 +314,12 @@ def ingest_file(
     except SurveyError as exc:
         return FileResult(name, REJECTED, message="; ".join(str(v) for v in exc.violations))
 
+    if (
+        defer_new_site
+        and (survey.events is None or not (survey.events == 0).any())
+        and store.get_site(survey.site_id) is None
+    ):
+        return FileResult(name, DEFERRED, site_id=survey.site_id, message="waiting for the site")
     digests = [survey.epoch_digest(i) for i in range(survey.n_epochs)]
     times = [int(t) for t in survey.times.astype("datetime64[ns]").astype(np.int64)]
     try:
@@ -425,9 +438,9 @@ def _worker_init(db: str, replace: bool, settings: dict[str, Any]) -> None:
     _WORKER_OPTIONS.update(replace=replace, settings=WarningSettings.from_dict(settings))
 
 
-def _worker_ingest(path: str) -> FileResult:
+def _worker_ingest(path: str, defer_new_site: bool) -> FileResult:
     assert _WORKER_STORE is not None
-    return ingest_file(_WORKER_STORE, path, **_WORKER_OPTIONS)
+    return ingest_file(_WORKER_STORE, path, defer_new_site=defer_new_site, **_WORKER_OPTIONS)
 
 
 def ingest_paths(
@@ -489,7 +502,18 @@ def ingest_paths(
         initializer=_worker_init,
         initargs=(db_path, replace, settings.to_dict()),
     ) as pool:
-        futures = [pool.submit(_worker_ingest, path) for path in files]
+        # Two passes: a file that would found a site on an epoch other than its
+        # event 0 waits until every other file is in, so the reference does not
+        # depend on which worker happens to finish first.
+        deferred = []
+        futures = [pool.submit(_worker_ingest, path, True) for path in files]
+        for future in as_completed(futures):
+            result = future.result()
+            if result.status == DEFERRED:
+                deferred.append(result.path)
+            else:
+                done(result)
+        futures = [pool.submit(_worker_ingest, path, False) for path in deferred]
         for future in as_completed(futures):
             done(future.result())
     return results
