@@ -194,7 +194,7 @@ def main() -> None:
             rows.append(("ripser n_perm=n/10", approx, f"{approx['time']:.3g}", approx["peak_mb"]))
             for name, result, seconds, peak in rows:
                 ratio = ""
-                if name == "gprwarn exact":
+                if name == "gprwarn exact" and np.isfinite(dense_seconds):
                     speedup = dense_seconds / exact["time"]
                     ratio = f"{mark}{speedup:.2f}x" if speedup < 10 else f"{mark}{speedup:.0f}x"
                 if result is None or name.startswith("gprwarn"):
