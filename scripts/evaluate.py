@@ -67,6 +67,16 @@ def verdict(ev: object) -> list[str]:
             f"{_fmt(d.mean_lead(kind))} (missed {d.missed(kind)}); gain {_fmt(gain)} epochs "
             f"(target >= {TARGET_LEAD_GAIN:g}): **{'met' if ok else 'not met'}**."
         )
+    dd = s["displacement_damaged"]
+    lines.append(
+        f"- Damaged epochs (blasted rock not yet collapse-imminent) escalated to CRITICAL: model "
+        f"{100 * m.damaged_critical:.1f} %, displacement alarm {100 * d.damaged_critical:.1f} %. "
+        f"Made as reluctant as the model (`displacement_damaged`), the displacement alarm's "
+        f"mean lead to the first CRITICAL is {_fmt(dd.mean_lead('critical'))} epochs "
+        f"(missed {dd.missed('critical')}) against the model's "
+        f"{_fmt(m.mean_lead('critical'))}, with {100 * dd.quiet_false_alarm:.1f} % quiet "
+        "epochs alarmed."
+    )
     leads_m, leads_d = m.lead_critical, d.lead_critical
     better = sum(
         a is not None and (b is None or a > b) for a, b in zip(leads_m, leads_d, strict=True)
@@ -93,8 +103,9 @@ def parameters_table(ev: object, sequences: list) -> str:
     """Campaign parameters and first-CRITICAL epochs of each collapsing sequence."""
     by_source = {s.source: s for s in sequences}
     names = ("peak_factor", "joint_spacing", "cover", "particle_radius", "noise", "missing")
-    head = "| sequence | " + " | ".join(names) + " | collapse | model | displacement | h1_fixed |"
-    rows = [head, "|---" * (len(names) + 5) + "|"]
+    head = "| sequence | " + " | ".join(names) + " | collapse | model | displacement | "
+    head += "displacement_damaged | h1_fixed |"
+    rows = [head, "|---" * (len(names) + 6) + "|"]
     s = ev.scores  # type: ignore[attr-defined]
     for j, source in enumerate(ev.collapsing):  # type: ignore[attr-defined]
         attrs = by_source[source].attrs
@@ -107,7 +118,7 @@ def parameters_table(ev: object, sequences: list) -> str:
 
         rows.append(
             f"| {Path(source).stem} | {values} | {c} | {first('model')} | "
-            f"{first('displacement')} | {first('h1_fixed')} |"
+            f"{first('displacement')} | {first('displacement_damaged')} | {first('h1_fixed')} |"
         )
     return "\n".join(rows)
 
@@ -181,6 +192,10 @@ def main() -> None:
         "thresholds set on these quiet sequences to the model's false-alarm rates "
         f"({_fmt(result.scores['displacement'].thresholds.get('warning_sigmas'))} and "
         f"{_fmt(result.scores['displacement'].thresholds.get('critical_sigmas'))} sigma); "
+        "`displacement_damaged` is the same statistic with its CRITICAL threshold "
+        "set to the model's rate of CRITICAL on damaged epochs ("
+        f"{_fmt(result.scores['displacement_damaged'].thresholds.get('critical_sigmas'))} "
+        "sigma): as reluctant as the model to escalate blasted rock that is not collapsing; "
         "`h1_fixed` is the study's fixed criterion (CRITICAL once the longest H1 bar is "
         "0.6 % below the reference); `rules` is the monitoring core's noise-band rules.",
         f"- Evaluation time (ingest of the campaign and scoring): {seconds:.0f} s.",

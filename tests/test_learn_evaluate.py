@@ -97,6 +97,9 @@ def test_evaluation_tables(evaluation, tmp_path):
     # the displacement alarm is calibrated to no more false alarms than the model's
     assert d.quiet_false_alarm <= m.quiet_false_alarm + 1e-12
     assert d.quiet_epochs == m.quiet_epochs == 3 * 19
+    dd = evaluation.scores["displacement_damaged"]
+    assert dd.damaged_critical <= m.damaged_critical + 1e-12
+    assert dd.thresholds["critical_sigmas"] >= dd.thresholds["warning_sigmas"]
     for s in evaluation.scores.values():
         assert s.confusion.sum() == 3 * 10 + 3 * 20
         assert len(s.lead_alarm) == 3

@@ -28,6 +28,12 @@ Methods:
     set on the evaluated quiet sequences to give the same false-alarm rates
     as the model's WARNING-or-CRITICAL and CRITICAL (the smallest thresholds
     that do not exceed them).
+``displacement_damaged``
+    The same statistic with its CRITICAL threshold set instead to give the
+    model's rate of CRITICAL on *damaged* epochs (blasted rock that is not
+    about to collapse), its WARNING threshold as ``displacement``'s: the
+    displacement alarm made as reluctant to escalate as the model, to see
+    what lead time is left then.
 ``h1_fixed``
     The study's fixed criterion: CRITICAL once the longest H1 bar is more than
     0.6 % below the reference epoch's (:data:`STUDY_DROP`).
@@ -53,7 +59,7 @@ from gprwarn.rules import Level, relative_drop
 #: The study's collapse boundary: the longest H1 bar 0.6 % below the natural state.
 STUDY_DROP = 0.006
 
-METHODS = ("model", "displacement", "h1_fixed", "rules")
+METHODS = ("model", "displacement", "displacement_damaged", "h1_fixed", "rules")
 
 _LEVEL_NAMES = ("OK", "WARNING", "CRITICAL")
 
@@ -273,6 +279,26 @@ def evaluate_sequences(
         sequences,
         collapses,
         {"warning_sigmas": warn_t, "critical_sigmas": crit_t},
+    )
+    damaged_stats = np.concatenate(
+        [x[st == labels.State.DAMAGED] for x, st in zip(stats, states, strict=True)]
+    )
+    crit_d = max(calibrate_threshold(damaged_stats, m.damaged_critical), warn_t)
+    if not math.isfinite(m.damaged_critical):
+        crit_d = crit_t
+    disp_d = []
+    for s, x in zip(sequences, stats, strict=True):
+        lv = np.where(x > crit_d, 2, np.where(x > warn_t, 1, 0)).astype(np.int64)
+        lv[s.reference_index] = 0
+        disp_d.append(lv)
+    levels["displacement_damaged"] = disp_d
+    scores["displacement_damaged"] = score(
+        "displacement_damaged",
+        disp_d,
+        states,
+        sequences,
+        collapses,
+        {"warning_sigmas": warn_t, "critical_sigmas": crit_d},
     )
     levels["h1_fixed"] = [h1_fixed_levels(s) for s in sequences]
     scores["h1_fixed"] = score(
