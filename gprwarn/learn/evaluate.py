@@ -403,7 +403,7 @@ def plot_lead_times(ev: Evaluation, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     for ax, kind in zip(axes, ("alarm", "critical"), strict=True):
         for i, m in enumerate(METHODS):
             s = ev.scores[m]
@@ -422,7 +422,7 @@ def plot_lead_times(ev: Evaluation, path: str) -> None:
                 fontsize=8,
             )
         ax.axhline(0, color="grey", lw=0.8, ls="--")
-        ax.set_xticks(range(len(METHODS)), METHODS)
+        ax.set_xticks(range(len(METHODS)), [m.replace("_", "\n") for m in METHODS], fontsize=8)
         ax.set_title(f"first {'WARNING or CRITICAL' if kind == 'alarm' else 'CRITICAL'}")
     axes[0].set_ylabel("lead time (epochs before collapse)")
     fig.tight_layout()
