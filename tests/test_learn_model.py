@@ -243,7 +243,8 @@ def test_operating_point_keeps_out_of_site_false_alarms(model, sequences):
     for fit_idx, held in GroupKFold(n_splits=min(OPERATING_FOLDS, 8)).split(X, y, groups):
         part = LSSVMClassifier(gamma=est.gamma_, sigma=est.sigma_).fit(X[fit_idx], y[fit_idx])
         warn[held], crit[held] = alarm_scores(part.decision_function(X[held]), part.classes_)
-    stable = y == State.STABLE
+    first = np.r_[True, groups[1:] != groups[:-1]]  # each site's reference epoch, left out
+    stable = (y == State.STABLE) & ~first
     point = model.operating_point
     assert np.mean(warn[stable] > point["warning"]) <= FALSE_ALARM_TARGET
     assert np.mean(crit[stable] > point["critical"]) <= FALSE_ALARM_TARGET

@@ -198,15 +198,10 @@ def operating_point(
     return point
 
 
-def training_set(
+def _training_rows(
     sequences: Sequence[SiteSequence],
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Inputs, states and sequence index of every usable epoch of ``sequences``.
-
-    Epochs whose inputs are not finite (no barcode) are left out, as the
-    rule leaves them out at monitoring time.
-    """
-    xs, ys, gs = [], [], []
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray]:
+    xs, ys, gs, refs = [], [], [], []
     for g, seq in enumerate(sequences):
         X = seq.inputs()
         y = labels.states_from_truth(
@@ -219,9 +214,22 @@ def training_set(
         xs.append(X[keep])
         ys.append(y[keep])
         gs.append(np.full(int(keep.sum()), g))
+        refs.append((np.arange(len(X)) == seq.reference_index)[keep])
     if not xs:
         raise ValueError("no sequence to train on")
-    return np.concatenate(xs), np.concatenate(ys), np.concatenate(gs)
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate(gs), np.concatenate(refs)
+
+
+def training_set(
+    sequences: Sequence[SiteSequence],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Inputs, states and sequence index of every usable epoch of ``sequences``.
+
+    Epochs whose inputs are not finite (no barcode) are left out, as the
+    rule leaves them out at monitoring time.
+    """
+    X, y, groups, _ = _training_rows(sequences)
+    return X, y, groups
 
 
 def train(
@@ -240,12 +248,15 @@ def train(
     """
     from gprwarn.lssvm import LSSVMClassifierCV
 
-    X, y, groups = training_set(sequences)
+    X, y, groups, is_reference = _training_rows(sequences)
     sigmas = [f * np.sqrt(X.shape[1]) for f in sigma_factors]
     estimator = LSSVMClassifierCV(gammas=tuple(gammas), sigmas=sigmas)
     estimator.fit(X, y)
     decisions = out_of_site_decisions(estimator, X, y, groups)
-    point = operating_point(decisions, estimator.classes_, y)
+    # The reference epoch is the site's zero (every input 0) and never alarmed: leave it out
+    # of the calibration, as the evaluation leaves it out of the false-alarm rate.
+    keep = ~is_reference
+    point = operating_point(decisions[keep], estimator.classes_, y[keep])
     counts = {labels.State(s).label: int((y == s).sum()) for s in np.unique(y)}
     info = {
         "sequences": len(sequences),
