@@ -139,17 +139,18 @@ def main() -> None:
             for i in range(n_one + 1)
         ]
 
-        def timed(db_name: str) -> float:
+        def timed(db_name: str) -> tuple[float, float]:
             with open_store(root / db_name) as store:
                 ingest_file(store, files[0], settings=settings)  # creates the site
                 ingest_file(store, files[1], settings=settings)  # warms imports and caches
-                times = []
+                walls, cpus = [], []
                 for f in files[2:]:
-                    started = time.perf_counter()
+                    started, cpu = time.perf_counter(), time.process_time()
                     result = ingest_file(store, f, settings=settings)
-                    times.append(time.perf_counter() - started)
+                    walls.append(time.perf_counter() - started)
+                    cpus.append(time.process_time() - cpu)
                     assert result.stored == 1, result.line()
-            return statistics.median(times)
+            return statistics.median(walls), statistics.median(cpus)
 
         ours = timed("one.sqlite")
         import gprwarn.topology as topology
@@ -164,15 +165,10 @@ def main() -> None:
             la = np.array([s.features["h1_longest_length"] for s in a.summaries("one")])
             lb = np.array([s.features["h1_longest_length"] for s in b.summaries("one")])
         gap = float(np.max(np.abs(la - lb)))
-        rows.append(
-            (
-                f"ingest one 42-block epoch (ms, max |dL| vs dense {gap:.1e} m)",
-                1e3 * ours,
-                "dense ripser",
-                1e3 * dense,
-                "< 20",
-            )
-        )
+        label = f"ingest one 42-block epoch, wall (ms; |dL| vs dense {gap:.0e} m)"
+        rows.append((label, 1e3 * ours[0], "dense ripser", 1e3 * dense[0], "< 20"))
+        label = "ingest one 42-block epoch, CPU time (ms)"
+        rows.append((label, 1e3 * ours[1], "dense ripser", 1e3 * dense[1], "< 20"))
 
         # ---- a batch of files
         per_site = args.files // 10
@@ -183,18 +179,20 @@ def main() -> None:
                 write_survey(_one_epoch(sv, i), batch / f"b{s}" / f"{i:04d}.nc")
         n_files = 10 * per_site
 
-        def batch_rate(jobs: int, name: str) -> float:
-            started = time.perf_counter()
+        def batch_rate(jobs: int, name: str) -> tuple[float, float]:
+            started, cpu = time.perf_counter(), time.process_time()
             results = ingest_paths(root / name, [batch], jobs=jobs, settings=settings)
-            elapsed = time.perf_counter() - started
+            elapsed, cpu = time.perf_counter() - started, time.process_time() - cpu
             assert sum(r.stored for r in results) == n_files
-            return n_files / elapsed
+            return n_files / elapsed, cpu / n_files
 
-        two = batch_rate(2, "jobs2.sqlite")
-        one = batch_rate(1, "jobs1.sqlite")
-        rows.append(
-            (f"batch of {n_files} files, --jobs 2 (epochs/s)", two, "--jobs 1", one, ">= 50")
-        )
+        two, _ = batch_rate(2, "jobs2.sqlite")
+        one, cpu_per_file = batch_rate(1, "jobs1.sqlite")
+        label = f"batch of {n_files} files, --jobs 2 (epochs/s)"
+        rows.append((label, two, "--jobs 1", one, ">= 50"))
+        # What two idle cores would do: the batch is CPU-bound, file by file.
+        label = f"--jobs 2 bound by CPU time, {1e3 * cpu_per_file:.1f} ms/file (epochs/s)"
+        rows.append((label, 2 / cpu_per_file, "--jobs 1", one, ">= 50"))
         started = time.perf_counter()
         again = ingest_paths(root / "jobs1.sqlite", [batch], jobs=1, settings=settings)
         rerun = n_files / (time.perf_counter() - started)
@@ -208,10 +206,10 @@ def main() -> None:
         f"bench_ingest: {time.strftime('%Y-%m-%d %H:%M:%S')}, load average "
         f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores"
     )
-    print(f"{'measure':<58} {'ours':>9} {'reference':>20} {'ref':>9} {'ratio':>7} {'target':>7}")
+    print(f"{'measure':<66} {'ours':>9} {'reference':>20} {'ref':>9} {'ratio':>7} {'target':>7}")
     for name, value, ref_name, ref, target in rows:
         print(
-            f"{name:<58} {value:>9.3f} {ref_name:>20} {ref:>9.3f} {value / ref:>7.2f} {target:>7}"
+            f"{name:<66} {value:>9.3f} {ref_name:>20} {ref:>9.3f} {value / ref:>7.2f} {target:>7}"
         )
 
 

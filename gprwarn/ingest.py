@@ -428,6 +428,7 @@ def _commit(
 
 # ---------------------------------------------------------------- a batch
 
+_BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 _WORKER_STORE: Store | None = None
 _WORKER_OPTIONS: dict[str, Any] = {}
 
@@ -489,13 +490,40 @@ def ingest_paths(
         return results
 
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # Create the store (and run migrations) once, before the workers race to.
     open_store(db_path).close()
     # forkserver: workers start from a clean interpreter, never from a copy of a
     # parent that may hold HDF5 state or an SQLite connection.
     context = multiprocessing.get_context("forkserver")
+    # One BLAS thread per worker: the matrices of a 42-block region are tiny, and
+    # OpenBLAS threads that spin-wait between calls steal the cores the other
+    # workers need. Workers inherit the environment when they start.
+    saved = {k: os.environ.get(k) for k in _BLAS_THREADS}
+    for key in _BLAS_THREADS:
+        os.environ.setdefault(key, "1")
+    try:
+        _parallel(context, jobs, db_path, replace, settings, files, done)
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    return results
+
+
+def _parallel(
+    context: Any,
+    jobs: int,
+    db_path: str,
+    replace: bool,
+    settings: WarningSettings,
+    files: list[str],
+    done: Callable[[FileResult], None],
+) -> None:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
     with ProcessPoolExecutor(
         max_workers=jobs,
         mp_context=context,
@@ -516,4 +544,3 @@ def ingest_paths(
         futures = [pool.submit(_worker_ingest, path, False) for path in deferred]
         for future in as_completed(futures):
             done(future.result())
-    return results
