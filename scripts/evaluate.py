@@ -123,6 +123,31 @@ def parameters_table(ev: object, sequences: list) -> str:
     return "\n".join(rows)
 
 
+def quiet_table(ev: object, sequences: list) -> str:
+    """Noise, missing blocks and alarmed epochs of each quiet sequence, per method."""
+    from gprwarn.learn.evaluate import METHODS
+
+    by_source = {s.source: s for s in sequences}
+    rows = [
+        "| sequence | noise (m) | missing | epochs | " + " | ".join(METHODS) + " |",
+        "|---" * (4 + len(METHODS)) + "|",
+    ]
+    index = {src: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
+    for source in ev.quiet:  # type: ignore[attr-defined]
+        seq = by_source[source]
+        i = index[source]
+        counts = []
+        for m in METHODS:
+            lv = ev.levels[m][i]  # type: ignore[attr-defined]
+            counts.append(str(int((lv >= 1).sum())))
+        rows.append(
+            f"| {Path(source).stem} | {_fmt(float(seq.attrs.get('campaign_noise', math.nan)))} | "
+            f"{_fmt(float(seq.attrs.get('campaign_missing', math.nan)))} | "
+            f"{seq.n_epochs - 1} | " + " | ".join(counts) + " |"
+        )
+    return "\n".join(rows)
+
+
 def main() -> None:
     from gprwarn.learn import evaluate as ev
     from gprwarn.learn import labels
@@ -219,6 +244,14 @@ def main() -> None:
     for name in ev.METHODS:
         out += [f"### {name}", "", ev.confusion_table(result.scores[name]), ""]
     out += [
+        "## Quiet sequences: alarmed epochs per method",
+        "",
+        "Noise only, but a share of the blocks goes undetected in each epoch "
+        "(`missing`, drawn afresh every epoch): the region's barcode is computed "
+        "without them.",
+        "",
+        quiet_table(result, sequences),
+        "",
         "## Collapsing sequences: parameters and first CRITICAL epoch",
         "",
         parameters_table(result, sequences),
