@@ -5,6 +5,7 @@ Run::
     python benchmarks/bench_lssvm.py            # n = 100, 1000, 5000, 20000 (fixed-size only)
                                                 # search: n = 100, 1000
     python benchmarks/bench_lssvm.py --quick    # n = 100, 1000
+    python benchmarks/bench_lssvm.py --blas-threads 1   # on a machine shared with other jobs
 
 Data: Friedman #1 (10 inputs, 5 informative, noise sd 1), test set of 2000
 samples. Every model gets the same inputs (standardised on the training set)
@@ -20,6 +21,11 @@ Table 1: fit and predict time, test RMSE, and the time ratios to KernelRidge.
 ``fixed-m`` is the fixed-size LS-SVM on m Nystroem landmarks (m = 500, 2000); ``vs exact`` is
 the relative RMS distance of its test predictions to the exact LS-SVM's
 (not available at n = 20000, where the exact fit is not run).
+
+On this 2-core machine shared with other jobs, OpenBLAS's threads fight the
+other processes: an ``eigh`` of 1000 x 1000 takes 1.7-5 s with 2 threads and
+0.33 s with 1 (load average 5). ``--blas-threads 1`` gives every model the
+same single thread and far steadier figures.
 
 Table 2: hyperparameter search over the same (gamma, sigma) grid: the
 closed-form leave-one-out selector ``LSSVMRegressorCV`` against
@@ -39,6 +45,7 @@ from sklearn.datasets import make_friedman1
 from sklearn.kernel_ridge import KernelRidge
 from sklearn.model_selection import GridSearchCV
 from sklearn.svm import SVR
+from threadpoolctl import threadpool_limits
 
 from gprwarn.lssvm import LSSVMRegressor, LSSVMRegressorCV
 
@@ -173,16 +180,24 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="n = 100 and 1000 only")
     parser.add_argument(
+        "--blas-threads",
+        type=int,
+        default=None,
+        help="limit BLAS threads (threadpoolctl) for every model alike; default: BLAS's own",
+    )
+    parser.add_argument(
         "--landmarks", type=int, nargs="+", default=[500, 2000], help="fixed-size m values"
     )
     args = parser.parse_args()
     warnings.simplefilter("error")  # a jitter or convergence warning would void the figures
-    if args.quick:
-        fit_table([100, 1000], args.landmarks)
-        search_table([100, 1000])
-    else:
-        fit_table([100, 1000, 5000, 20000], args.landmarks)
-        search_table([100, 1000])
+    print(f"BLAS threads: {args.blas_threads or 'default'}")
+    with threadpool_limits(limits=args.blas_threads, user_api="blas"):
+        if args.quick:
+            fit_table([100, 1000], args.landmarks)
+            search_table([100, 1000])
+        else:
+            fit_table([100, 1000, 5000, 20000], args.landmarks)
+            search_table([100, 1000])
 
 
 if __name__ == "__main__":
