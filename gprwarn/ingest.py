@@ -534,7 +534,7 @@ def _parallel(
         # event 0 waits until every other file is in, so the reference does not
         # depend on which worker happens to finish first.
         deferred = []
-        futures = [pool.submit(_worker_ingest, path, True) for path in files]
+        futures = [pool.submit(_worker_ingest, path, True) for path in _interleave(files)]
         for future in as_completed(futures):
             result = future.result()
             if result.status == DEFERRED:
@@ -544,3 +544,21 @@ def _parallel(
         futures = [pool.submit(_worker_ingest, path, False) for path in deferred]
         for future in as_completed(futures):
             done(future.result())
+
+
+def _interleave(files: Sequence[str]) -> list[str]:
+    """The files round-robin over their directories, each directory's order kept.
+
+    Survey files of one site usually share a directory. Taking one file of each
+    directory in turn puts every site's first file (its event 0, when sorted)
+    into the first tasks, and a site's later files behind other sites' work,
+    so fewer of them arrive before their site exists and are deferred.
+    """
+    by_dir: dict[str, list[str]] = {}
+    for path in files:
+        by_dir.setdefault(os.path.dirname(os.path.abspath(path)), []).append(path)
+    queues = list(by_dir.values())
+    out: list[str] = []
+    for rank in range(max((len(q) for q in queues), default=0)):
+        out.extend(q[rank] for q in queues if rank < len(q))
+    return out
