@@ -405,3 +405,12 @@ def test_parallel_batch_refers_the_site_to_its_event_0_whatever_the_order(tmp_pa
         assert b.get_site("site-a").reference_ns == int(survey.times[0].astype(np.int64))
         assert a.get_site("site-a").reference == b.get_site("site-a").reference
         assert _levels(a) == _levels(b)
+
+
+def test_interleave_takes_directories_in_turn_keeping_their_order():
+    from gprwarn.ingest import _interleave
+
+    files = ["a/1.nc", "a/2.nc", "a/3.nc", "b/1.nc", "c/1.nc", "c/2.nc"]
+    out = _interleave(files)
+    assert out == ["a/1.nc", "b/1.nc", "c/1.nc", "a/2.nc", "c/2.nc", "a/3.nc"]
+    assert sorted(out) == sorted(files) and _interleave([]) == []
