@@ -428,6 +428,7 @@ def _commit(
 
 # ---------------------------------------------------------------- a batch
 
+_PRELOAD = ("gprwarn.ingest", "gprwarn.survey", "gprwarn.topology", "xarray", "netCDF4")
 _BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 _WORKER_STORE: Store | None = None
 _WORKER_OPTIONS: dict[str, Any] = {}
@@ -496,6 +497,11 @@ def ingest_paths(
     # forkserver: workers start from a clean interpreter, never from a copy of a
     # parent that may hold HDF5 state or an SQLite connection.
     context = multiprocessing.get_context("forkserver")
+    # The server imports the heavy modules once; each worker forks from it
+    # with them loaded instead of importing them again. The server holds no
+    # file or connection, so nothing but code is shared. (Ignored if this
+    # process's forkserver is already running.)
+    context.set_forkserver_preload(list(_PRELOAD))
     # One BLAS thread per worker: the matrices of a 42-block region are tiny, and
     # OpenBLAS threads that spin-wait between calls steal the cores the other
     # workers need. Workers inherit the environment when they start.
