@@ -27,7 +27,7 @@ from gprwarn.topology import FEATURE_NAMES
 DATA = Path(__file__).parent / "data"
 CLOSING = (0.0, 0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
 PERF_ITEM = re.compile(
-    r"^'(?:[^']|'')+'=-?[0-9.e+-]+(%|s|ms|us|B|KB|MB|TB|c)?(;-?[0-9.e+-]*){0,4}$"
+    r"^'(?:[^']|'')+'=-?[0-9.e+-]+(%|s|ms|us|B|KB|MB|TB|c)?(;(~:)?-?[0-9.e+-]*){0,4}$"
 )
 
 
@@ -125,7 +125,11 @@ def test_status_perfdata_follows_the_plugin_format(sites):
     items = re.findall(r"'(?:[^']|'')+'=\S*", perf)
     assert " ".join(items) == perf and len(items) == 3 * 4
     assert all(PERF_ITEM.match(item) for item in items), items
-    assert any(item.startswith("'crit h1_drop'=") and "%;" in item for item in items)
+    drop = next(item for item in items if item.startswith("'crit h1_drop'="))
+    value, warn, crit = re.match(
+        r"^'crit h1_drop'=([0-9.]+)%;~:([0-9.]+);~:([0-9.]+);;$", drop
+    ).groups()
+    assert float(value) > float(crit) > float(warn) > 0  # CRITICAL site: beyond both
 
 
 def test_status_of_an_empty_store_and_a_stale_site(tmp_path, sites):

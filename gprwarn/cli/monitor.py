@@ -239,10 +239,16 @@ def _perfdata(s: dict[str, Any]) -> str:
     def pct(value: float | None) -> str:
         return "" if value is None else f"{100 * value:.4g}"
 
+    def above(value: float | None) -> str:
+        # Plugin range "~:X" alerts above X only: a negative drop (the hole a
+        # little larger than at the reference, from noise) is no alarm, as a
+        # bare "X" (alert outside 0..X) would make it.
+        return "" if value is None else f"~:{pct(value)}"
+
     return " ".join(
         [
-            f"'{label} h1_drop'={pct(s['relative_drop'])}%;{pct(s['noise_band_high'])};"
-            f"{pct(s['critical_drop'])};;",
+            f"'{label} h1_drop'={pct(s['relative_drop'])}%;{above(s['noise_band_high'])};"
+            f"{above(s['critical_drop'])};;",
             f"'{label} h1_longest'={s['h1_longest_length']:.4f};;;0;",
             f"'{label} h1_count'={s['h1_count']:g};;;0;",
             f"'{label} missing'={s['n_missing']};;;0;{s['n_region']}",
