@@ -240,12 +240,14 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
         breach("x/y", "positions must be finite or NaN, not infinite")
 
     sigma = _read_sigma(ds, breach)
-    position_sigma = _read_scalar_attr(ds, "position_sigma", breach, positive=False)
+    position_sigma = _read_scalar_attr(ds, "position_sigma", breach, "non-negative")
     events = _read_events(ds, breach)
     opening_values = [
-        _read_scalar_attr(ds, a, breach, positive=a in OPENING_ATTRS[2:]) for a in OPENING_ATTRS
+        _read_scalar_attr(ds, a, breach, "positive" if a in OPENING_ATTRS[2:] else "any")
+        for a in OPENING_ATTRS
     ]
-    if any(v is not None for v in opening_values) and any(v is None for v in opening_values):
+    present = [a in ds.attrs for a in OPENING_ATTRS]
+    if any(present) and not all(present):
         breach("tunnel_*", f"give all of {', '.join(OPENING_ATTRS)} or none")
 
     if problems:
@@ -371,7 +373,8 @@ def _read_sigma(ds: Any, breach: Any) -> npt.NDArray[np.float64] | None:
     return values
 
 
-def _read_scalar_attr(ds: Any, name: str, breach: Any, positive: bool) -> float | None:
+def _read_scalar_attr(ds: Any, name: str, breach: Any, sign: str) -> float | None:
+    """A numeric global attribute; ``sign`` is "any", "non-negative" or "positive"."""
     if name not in ds.attrs:
         return None
     value = np.asarray(ds.attrs[name])
@@ -379,9 +382,14 @@ def _read_scalar_attr(ds: Any, name: str, breach: Any, positive: bool) -> float 
         breach(name, "global attribute must be a single number (metres)")
         return None
     number = float(value.reshape(()))
-    if not np.isfinite(number) or number < 0 or (positive and number == 0):
-        rule = "must be finite and positive" if positive else "must be finite and >= 0"
-        breach(name, f"global attribute {rule}, got {number}")
+    allowed = {
+        "any": np.isfinite(number),
+        "non-negative": np.isfinite(number) and number >= 0,
+        "positive": np.isfinite(number) and number > 0,
+    }[sign]
+    if not allowed:
+        rule = "finite" if sign == "any" else f"finite and {sign}"
+        breach(name, f"global attribute must be {rule}, got {number}")
         return None
     return number
 

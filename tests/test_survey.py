@@ -35,7 +35,7 @@ EXPECTED_BREACH = {
     "time_units_not_time.nc": ("time", "CF time units"),
     "all_nan_epoch.nc": ("x", "all NaN"),
     "half_nan_block.nc": ("x/y", "NaN in every coordinate or none"),
-    "negative_position_sigma.nc": ("position_sigma", ">= 0"),
+    "negative_position_sigma.nc": ("position_sigma", "finite and non-negative"),
     "partial_opening.nc": ("tunnel_*", "or none"),
     "not_netcdf.nc": ("(file)", "not a readable netCDF file"),
     "truncated.nc": ("(file)", "not a readable netCDF file"),
@@ -101,6 +101,19 @@ def test_ring_file_content():
     # The opening closes by 0.2 m an epoch: the mean radius says so, independent of the writer.
     radii = np.linalg.norm(survey.positions, axis=-1).mean(axis=1)
     np.testing.assert_allclose(np.diff(radii), -0.2, atol=0.02)
+
+
+def test_opening_may_sit_at_negative_coordinates(tmp_path):
+    # A site-local frame can put the opening anywhere; only its size must be positive.
+    opening = Opening(-35.0, -12.5, 20.59, 17.49)
+    back = read_survey(write_survey(_survey(opening=opening), tmp_path / "s.nc"))
+    assert back.opening == opening
+
+
+def test_opening_size_must_be_positive(tmp_path):
+    path = write_survey(_survey(opening=Opening(0.0, 0.0, 0.0, 17.49)), tmp_path / "s.nc")
+    (violation,) = validate_survey(path)
+    assert violation.variable == "tunnel_width" and "positive" in violation.rule
 
 
 def test_three_d_file_has_z():
