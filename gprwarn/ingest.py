@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gprwarn.rules import (
+    SAME_BLOCKS_REFERENCE,
     Level,
     Reference,
     WarningSettings,
@@ -181,6 +182,7 @@ def new_site(survey: Any, settings: WarningSettings) -> SiteRecord:
         band=band,
         long_threshold=float(reference_features["long_threshold"]),
         filter_value=float(reference_features["filter_value"]),
+        region_positions=_region_positions(positions, survey.block_ids, region_ids).tolist(),
     )
     return SiteRecord(
         site_id=survey.site_id,
@@ -206,6 +208,17 @@ def _region_positions(
     return out
 
 
+def _same_blocks_reference_length(
+    reference_positions: npt.NDArray[np.float64], region_positions: npt.NDArray[np.float64]
+) -> float:
+    """The reference's longest H1 bar on the region blocks detected in this epoch."""
+    from gprwarn.topology import barcodes, features
+
+    detected = np.isfinite(region_positions).all(axis=1)
+    detected &= np.isfinite(reference_positions).all(axis=1)
+    return float(features(barcodes(reference_positions[detected]))["h1_longest_length"])
+
+
 def _epoch_record(
     survey: Any, index: int, site: SiteRecord, digest: str, source: str, content_hash: str
 ) -> EpochRecord:
@@ -220,6 +233,11 @@ def _epoch_record(
         "filter_value": reference.get("filter_value"),
     }
     feats = features(diagrams, **thresholds) if len(cloud) else {}
+    region_positions = _region_positions(positions, survey.block_ids, site.region_ids)
+    if n_missing and len(cloud) and reference.get("region_positions") is not None:
+        feats[SAME_BLOCKS_REFERENCE] = _same_blocks_reference_length(
+            np.asarray(reference["region_positions"], dtype=np.float64), region_positions
+        )
     truth = {}
     for name, values in survey.truth.items():
         values = np.asarray(values)
@@ -233,7 +251,7 @@ def _epoch_record(
         file_hash=content_hash,
         event=None if survey.events is None else int(survey.events[index]),
         sigma=survey.uncertainty(index),
-        region_positions=_region_positions(positions, survey.block_ids, site.region_ids),
+        region_positions=region_positions,
         n_missing=int(n_missing),
         diagrams=[np.asarray(d, dtype=np.float64) for d in diagrams[:2]],
         features={k: float(v) for k, v in feats.items()},

@@ -23,7 +23,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gprwarn.rules import Level, Reference, WarningSettings, drop_band, observe, relative_drop
+from gprwarn.rules import (
+    Level,
+    Reference,
+    WarningSettings,
+    drop_band,
+    observe,
+    reference_length,
+    relative_drop,
+)
 from gprwarn.store import EpochRecord, Store
 
 LEVEL_COLORS = {
@@ -124,13 +132,16 @@ def plot_longest_h1(
     plt = _pyplot()
     times = np.array([_time(r) for r in records])
     lengths = np.array([r.features.get("h1_longest_length", np.nan) for r in records])
-    ref = reference.h1_longest_length
+    observations = [_obs(r) for r in records]
+    # Per epoch: the reference on that epoch's detected blocks, as the rules compare.
+    ref = np.array([reference_length(reference, obs) for obs in observations])
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    bands = [drop_band(reference, _obs(r)) for r in records]
+    bands = [drop_band(reference, obs) for obs in observations]
     if all(b is not None for b in bands):
-        low = np.array([ref * (1 - b[1]) for b in bands])  # type: ignore[index]
-        high = np.array([ref * (1 - b[0]) for b in bands])  # type: ignore[index]
-        critical = np.array([ref * (1 - settings.critical_factor * b[1]) for b in bands])  # type: ignore[index]
+        drop_low, drop_high = np.array(bands, dtype=np.float64).T
+        low = ref * (1 - drop_high)
+        high = ref * (1 - drop_low)
+        critical = ref * (1 - settings.critical_factor * drop_high)
         ax.fill_between(
             times,
             low,
@@ -149,7 +160,7 @@ def plot_longest_h1(
             linewidth=1,
             label="CRITICAL drop",
         )
-    ax.axhline(ref, color="#1565c0", linewidth=0.8, label="reference")
+    ax.plot(times, ref, drawstyle="steps-mid", color="#1565c0", linewidth=0.8, label="reference")
     ax.plot(times, lengths, color="black", linewidth=1)
     for level in Level:
         mask = np.array([r.level == level for r in records])

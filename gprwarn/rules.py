@@ -166,6 +166,9 @@ class Reference:
     #: Thresholds of features 9-12, fixed on the reference so epochs are comparable.
     long_threshold: float | None = None
     filter_value: float | None = None
+    #: The region's reference positions in region order, so an epoch that misses
+    #: blocks can be compared with the reference on the same blocks.
+    region_positions: list[list[float]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -182,6 +185,7 @@ class Reference:
             band=None if band is None else NoiseBand(**band),
             long_threshold=data.get("long_threshold"),
             filter_value=data.get("filter_value"),
+            region_positions=data.get("region_positions"),
         )
 
 
@@ -252,12 +256,35 @@ class Rule(Protocol):
         """The finding for ``history[index]``, or None when the rule has nothing to say."""
 
 
+#: Per-epoch feature: the reference's longest H1 bar on the blocks detected in that epoch.
+SAME_BLOCKS_REFERENCE = "reference_h1_longest_length"
+
+
+def reference_length(reference: Reference, observation: Observation) -> float:
+    """The longest H1 bar of the reference, on the blocks this epoch detected.
+
+    An undetected block changes the barcode by far more than position noise
+    (one missing block of a 42-block ring moves the longest H1 bar by tens of
+    per cent), so an epoch is compared with the reference cloud less the same
+    blocks. Ingest computes that length when blocks are missing; otherwise the
+    whole reference applies.
+    """
+    same_blocks = float(observation.features.get(SAME_BLOCKS_REFERENCE, math.nan))
+    if math.isfinite(same_blocks) and same_blocks > 0:
+        return same_blocks
+    return reference.h1_longest_length
+
+
 def relative_drop(reference: Reference, observation: Observation) -> float:
-    """``(L_ref - L) / L_ref`` of the longest H1 bar; positive when the hole shrinks."""
+    """``(L_ref - L) / L_ref`` of the longest H1 bar; positive when the hole shrinks.
+
+    ``L_ref`` is the reference on the same blocks (:func:`reference_length`).
+    """
     length = float(observation.features.get("h1_longest_length", math.nan))
     if not math.isfinite(length):
         length = 0.0  # no finite H1 bar left: the hole has closed
-    return (reference.h1_longest_length - length) / reference.h1_longest_length
+    length_ref = reference_length(reference, observation)
+    return (length_ref - length) / length_ref
 
 
 def observe(epoch: Any) -> Observation:

@@ -211,6 +211,49 @@ def test_quiet_site_never_leaves_ok(tmp_path):
         assert set(_levels(store)) == {Level.OK}
 
 
+def _gappy_survey(convergence, missing, seed):
+    """A survey whose reference epoch is complete and whose later epochs miss blocks."""
+    gappy = site_survey(convergence=convergence, missing=missing, seed=seed)
+    gappy.positions[0] = site_survey(convergence=convergence, seed=seed).positions[0]
+    return gappy
+
+
+def test_undetected_blocks_alone_never_leave_ok(tmp_path):
+    """A quiet site with 8 % of its blocks undetected at random in every later epoch.
+
+    One missing block of the ring moves the longest H1 bar by far more than the
+    noise band; the drop is measured against the reference on the same blocks.
+    """
+    import ripser
+
+    survey = _gappy_survey([0.0] * 30, missing=0.08, seed=11)
+    path = write_survey(survey, tmp_path / "gappy-quiet.nc")
+    with open_store(tmp_path / "db.sqlite") as store:
+        ingest_file(store, path)
+        records = store.epochs("site-a")
+        site = store.get_site("site-a")
+    gappy = [r for r in records if r.n_missing]
+    assert len(gappy) >= 20  # the test means something only if blocks are really missing
+    reference_region = records[0].region_positions
+    for record in gappy:
+        seen = np.isfinite(record.region_positions).all(axis=1)
+        # Independent value: dense ripser on the reference region less the missing blocks.
+        h1 = ripser.ripser(reference_region[seen], maxdim=1)["dgms"][1]
+        expected = float((h1[:, 1] - h1[:, 0]).max())
+        assert record.features["reference_h1_longest_length"] == pytest.approx(expected, rel=1e-6)
+    assert site.region_ids.size == 42
+    assert {Level(r.level) for r in records} == {Level.OK}
+
+
+def test_undetected_blocks_do_not_hide_convergence(tmp_path):
+    path = write_survey(_gappy_survey(CLOSING, missing=0.05, seed=3), tmp_path / "gappy.nc")
+    with open_store(tmp_path / "db.sqlite") as store:
+        ingest_file(store, path, settings=FAST)
+        levels = _levels(store)
+    assert levels[:2] == [Level.OK, Level.OK]
+    assert levels[-1] == Level.CRITICAL
+
+
 @pytest.mark.parametrize("offset", [(1e6, 2e6)])
 def test_huge_coordinate_offset_changes_nothing(tmp_path, offset):
     near = write_survey(site_survey(convergence=CLOSING), tmp_path / "near.nc")

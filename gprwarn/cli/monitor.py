@@ -164,7 +164,15 @@ def site_status(
     store: Any, site_id: str, *, max_age_s: float | None = None, now_s: float | None = None
 ) -> dict[str, Any]:
     """The status of one site as plain data: level, reason and the numbers behind them."""
-    from gprwarn.rules import Level, Reference, WarningSettings, drop_band, observe, relative_drop
+    from gprwarn.rules import (
+        Level,
+        Reference,
+        WarningSettings,
+        drop_band,
+        observe,
+        reference_length,
+        relative_drop,
+    )
 
     site = store.get_reference(site_id)
     out: dict[str, Any] = {"site_id": site_id}
@@ -189,7 +197,8 @@ def site_status(
         event=summary.event,
         age_s=age,
         h1_longest_length=summary.features.get("h1_longest_length"),
-        reference_h1_longest_length=reference.h1_longest_length,
+        # on this epoch's detected blocks: the length the drop is measured against
+        reference_h1_longest_length=reference_length(reference, obs),
         reference_epoch=_iso(reference.time_ns),
         relative_drop=relative_drop(reference, obs),
         noise_band_low=None if bounds is None else bounds[0],
@@ -368,7 +377,10 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
     elif as_csv:
         import csv
 
-        writer = csv.DictWriter(sys.stdout, fieldnames=list(rows[0]), lineterminator="\n")
+        # Epochs need not carry the same extras (only gappy ones carry the
+        # same-blocks reference), so the columns are the union, in first-seen order.
+        columns = list(dict.fromkeys(key for row in rows for key in row))
+        writer = csv.DictWriter(sys.stdout, fieldnames=columns, lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
     else:
