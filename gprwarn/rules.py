@@ -440,11 +440,27 @@ class HoleCountRule:
 
 RuleFactory = Callable[[WarningSettings], "Rule | None"]
 
+
+def _learned_rule(settings: WarningSettings) -> Rule | None:
+    """The learned model, for a site whose settings name one (``extra["model"]``).
+
+    Built in rather than registered, so every process (forkserver ingest
+    workers included) has it; the model code is imported only for a site that
+    uses it, which keeps ``status`` and model-free ingests light.
+    """
+    if settings.extra.get("model") is None:
+        return None
+    from gprwarn.learn.rule import learned_rule_factory
+
+    return learned_rule_factory(settings)
+
+
 _FACTORIES: dict[str, RuleFactory] = {
     "coverage": lambda s: CoverageRule(s.max_missing_fraction),
     "h1_drop": lambda s: H1DropRule(s.critical_factor),
     "h1_trend": lambda s: H1TrendRule(s.trend_epochs),
     "h1_count": lambda s: None if s.count_margin is None else HoleCountRule(s.count_margin),
+    "model": _learned_rule,
 }
 
 

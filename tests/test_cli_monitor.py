@@ -286,3 +286,32 @@ def test_a_corrupt_store_is_a_clear_error(tmp_path, sites):
     assert status.exit_code == 3 and str(db) in status.stdout
     ingest = _run("ingest", "--db", str(db), str(files["quiet"]))
     assert ingest.exit_code == 1 and str(db) in ingest.stderr
+
+
+def test_ingest_model_option(tmp_path):
+    """--model: a bad file is refused before any file is read; 'default' joins the rules."""
+    survey = site_survey(site_id="m", convergence=[0.0, 0.0, 0.0, 1.5], seed=4)
+    path = write_survey(survey, tmp_path / "m.nc")
+    db = tmp_path / "db.sqlite"
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "something else"}')
+    for model in (str(tmp_path / "absent.json"), str(bad)):
+        result = CliRunner().invoke(main, ["ingest", "--db", str(db), "--model", model, str(path)])
+        assert result.exit_code == 2
+        assert "--model" in result.output and Path(model).name in result.output
+        assert not db.exists()  # nothing stored, not even an empty store
+    result = CliRunner().invoke(main, ["ingest", "--db", str(db), "--model", "default", str(path)])
+    assert result.exit_code == 0, result.output
+    with open_store(db) as store:
+        assert store.get_site("m").settings["extra"] == {"model": "default"}
+        rules = {f["rule"] for s in store.summaries("m") for f in s.findings}
+    assert "model" in rules  # the collapsed last epoch: the model has its say
+
+
+def test_ingest_without_model_uses_the_rules_alone(tmp_path):
+    path = write_survey(site_survey(site_id="r", convergence=[0.0, 0.0, 1.5]), tmp_path / "r.nc")
+    db = tmp_path / "db.sqlite"
+    assert CliRunner().invoke(main, ["ingest", "--db", str(db), str(path)]).exit_code == 0
+    with open_store(db) as store:
+        rules = {f["rule"] for s in store.summaries("r") for f in s.findings}
+    assert rules and "model" not in rules

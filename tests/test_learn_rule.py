@@ -19,8 +19,6 @@ from gprwarn.rules import (
     WarningSettings,
     build_rules,
     evaluate,
-    register_rule,
-    unregister_rule,
 )
 
 
@@ -86,36 +84,35 @@ def test_factory_reads_extra_model_and_default(model, tmp_path, monkeypatch):
     with pytest.raises(LearnedModelError, match=r"absent\.json: \(file\): cannot be read"):
         absent = str(tmp_path / "absent.json")
         learned.learned_rule_factory(WarningSettings(extra={"model": absent}))
-    monkeypatch.setattr(learned, "default_model_path", lambda: tmp_path / "no-default.json")
-    assert learned.learned_rule_factory(WarningSettings()) is None
+    # No setting: the core rules alone (the shipped model is opt-in).
     monkeypatch.setattr(learned, "default_model_path", lambda: path)
-    assert learned.learned_rule_factory(WarningSettings()).source == "mine.json"
+    assert learned.learned_rule_factory(WarningSettings()) is None
+    default = learned.learned_rule_factory(WarningSettings(extra={"model": "default"}))
+    assert default.source == "mine.json"
 
 
-def test_shipped_default_model_loads_if_present():
-    path = learned.default_model_path()
-    if not path.exists():
-        pytest.skip("default model not built yet (scripts/build_default_model.py)")
-    r = learned.learned_rule_factory(WarningSettings())
+def test_shipped_default_model_loads():
+    assert learned.default_model_path().is_file()  # package data: it ships with gprwarn
+    r = learned.learned_rule_factory(WarningSettings(extra={"model": "default"}))
     assert r is not None and r.name == "model"
+
+
+def test_no_model_setting_builds_no_model_rule():
+    assert "model" not in [r.name for r in build_rules(WarningSettings())]
 
 
 def test_joins_the_engine_and_names_itself(model, tmp_path):
     path = tmp_path / "m.json"
     save_learned_model(model, path)
-    register_rule("model", learned.learned_rule_factory)
-    try:
-        rules = build_rules(WarningSettings(extra={"model": str(path)}))
-        verdict = evaluate(rules, reference(), [obs(20.0), obs(14.0, 1)], 1)
-    finally:
-        unregister_rule("model")
+    rules = build_rules(WarningSettings(extra={"model": str(path)}))
+    verdict = evaluate(rules, reference(), [obs(20.0), obs(14.0, 1)], 1)
     assert verdict.level == Level.CRITICAL
     assert "model" in [f.rule for f in verdict.findings]
     assert "model: learned model predicts 'collapse imminent'" in verdict.reason
 
 
 def test_ingest_stores_the_models_findings(model, tmp_path):
-    """The wiring the lead engineer does: the path in extra, the factory registered."""
+    """The wiring: a model named in the site's settings joins its rules."""
     from gprwarn.ingest import ingest_file
     from gprwarn.store import open_store
     from gprwarn.survey import write_survey
@@ -125,14 +122,10 @@ def test_ingest_stores_the_models_findings(model, tmp_path):
     survey = site_survey(site_id="s", convergence=[0.0, 0.0, 1.5], sigma=0.02, seed=2)
     write_survey(survey, tmp_path / "s.nc")
     settings = WarningSettings(noise_samples=8, extra={"model": str(path)})
-    register_rule("model", learned.learned_rule_factory)
-    try:
-        with open_store(tmp_path / "db.sqlite") as store:
-            result = ingest_file(store, tmp_path / "s.nc", settings=settings)
-            assert result.status == "stored", result.message
-            last = store.summaries("s")[-1]
-    finally:
-        unregister_rule("model")
+    with open_store(tmp_path / "db.sqlite") as store:
+        result = ingest_file(store, tmp_path / "s.nc", settings=settings)
+        assert result.status == "stored", result.message
+        last = store.summaries("s")[-1]
     rules = [f["rule"] for f in last.findings]
     assert "model" in rules
     assert last.level == Level.CRITICAL

@@ -153,14 +153,14 @@ class _ModelRule:
 
 
 def test_a_new_rule_joins_by_registration():
-    register_rule("model", lambda settings: _ModelRule())
+    register_rule("stand_in", lambda settings: _ModelRule())
     try:
         with pytest.raises(ValueError, match="already"):
-            register_rule("model", lambda settings: _ModelRule())
+            register_rule("stand_in", lambda settings: _ModelRule())
         verdict = _level([_obs(20.0, count=13)])
         assert verdict.level == Level.CRITICAL and verdict.findings[0].rule == "model"
     finally:
-        unregister_rule("model")
+        unregister_rule("stand_in")
     assert _level([_obs(20.0, count=13)]).level == Level.OK
 
 

@@ -12,6 +12,7 @@ import json
 import re
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import click
@@ -45,6 +46,24 @@ def _iso(time_ns: int) -> str:
 
 
 # ---------------------------------------------------------------- ingest
+
+
+def _model_setting(model: str) -> str:
+    """The stored form of ``--model``, loaded once now so a bad model fails before any file."""
+    from gprwarn.learn.model import LearnedModelError
+    from gprwarn.learn.rule import DEFAULT, OFF, learned_rule_factory
+    from gprwarn.rules import WarningSettings
+
+    choice = model.strip()
+    if choice.lower() in OFF:
+        return "none"
+    # A path is stored absolute: cron runs from anywhere.
+    setting = DEFAULT if choice.lower() == DEFAULT else str(Path(choice).resolve())
+    try:
+        learned_rule_factory(WarningSettings(extra={"model": setting}))
+    except LearnedModelError as exc:
+        raise click.BadParameter(str(exc), param_hint="--model") from None
+    return setting
 
 
 @click.command()
@@ -87,6 +106,14 @@ def _iso(time_ns: int) -> str:
     help="WARNING when the H1 count exceeds its noise band by more than this, for a new site "
     "(off by default).",
 )
+@click.option(
+    "--model",
+    "model",
+    default=None,
+    metavar="FILE|default|none",
+    help="Learned model joining the rules for a new site: a model file (gprwarn train), "
+    "'default' for the shipped one, or 'none' (the default: the rules alone).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="Print only rejections and the summary.")
 def ingest(
     paths: tuple[str, ...],
@@ -97,6 +124,7 @@ def ingest(
     band_z: float,
     critical_factor: float,
     count_margin: float | None,
+    model: str | None,
     quiet: bool,
 ) -> None:
     """Ingest survey files, directories (every *.nc below) and globs into the store.
@@ -117,6 +145,7 @@ def ingest(
         band_z=band_z,
         critical_factor=critical_factor,
         count_margin=count_margin,
+        extra={} if model is None else {"model": _model_setting(model)},
     )
     files = expand_paths(paths)
     counts = {"stored": 0, "unchanged": 0, "rejected": 0, "epochs": 0}

@@ -8,10 +8,12 @@ nothing to say. Findings carry the model's name as their rule
 (``"model"`` for the shipped default), so the level shown says the model
 raised it, and the predicted state in their reason.
 
-Wiring (the monitoring core's side): ``register_rule("model",
-learned_rule_factory)`` once, and put a model path into
-``WarningSettings.extra["model"]`` for a site that should use another model
-than the shipped one; ``extra["model"] = "none"`` turns the model off.
+Wiring: the rule engine builds this rule for a site whose
+``WarningSettings.extra["model"]`` names a model file, or ``"default"`` for the
+shipped one (``gprwarn ingest --model``). Without that setting a site is
+warned by the core rules alone: the shipped model still raises false alarms
+on 3.4 % of held-out quiet epochs (docs/EVALUATION.md), against a target of
+1 %, so it is not on by default.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ _STATE_LABELS = {0: "stable", 1: "damaged", 2: "collapse imminent"}
 
 #: ``WarningSettings.extra["model"]`` values that turn the learned rule off.
 OFF = ("none", "off", "")
+#: ``WarningSettings.extra["model"]`` value naming the shipped model.
+DEFAULT = "default"
 
 
 def default_model_path() -> Path:
@@ -108,21 +112,17 @@ def load_rule(path: str | os.PathLike[str]) -> LearnedRule:
 
 
 def learned_rule_factory(settings: Any) -> LearnedRule | None:
-    """The learned rule of a site, for :func:`gprwarn.rules.register_rule`.
+    """The learned rule of a site, for the rule engine.
 
-    Reads the model path from ``settings.extra.get("model")``; without one,
-    the shipped default model (None when it is not installed). ``"none"``
-    turns the rule off. A model path that cannot be loaded raises (the error
-    names the file, the field and the rule): a site told to use a model must
-    not silently run without it.
+    Reads ``settings.extra.get("model")``: a model file's path, ``"default"``
+    for the shipped model, or nothing (or ``"none"``) for no learned rule. A
+    model that cannot be loaded raises (the error names the file, the field
+    and the rule): a site told to use a model must not silently run without it.
     """
     extra = getattr(settings, "extra", None) or {}
     chosen = extra.get("model")
-    if chosen is not None and str(chosen).strip().lower() in OFF:
+    if chosen is None or str(chosen).strip().lower() in OFF:
         return None
-    if chosen is None:
-        path = default_model_path()
-        if not path.exists():
-            return None
-        return load_rule(path)
+    if str(chosen).strip().lower() == DEFAULT:
+        return load_rule(default_model_path())
     return load_rule(chosen)
