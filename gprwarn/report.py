@@ -125,6 +125,27 @@ def plot_barcode(
     return path
 
 
+def _mark_levels(
+    ax: Any,
+    times: npt.NDArray[Any],
+    values: npt.NDArray[np.float64],
+    records: Sequence[EpochRecord],
+    size: float,
+) -> None:
+    """One dot per epoch in the colour of its level, each level once in the legend."""
+    for level in Level:
+        mask = np.array([r.level == level for r in records])
+        if mask.any():
+            ax.scatter(
+                times[mask],
+                values[mask],
+                color=LEVEL_COLORS[level],
+                zorder=3,
+                s=size,
+                label=level.name,
+            )
+
+
 def plot_longest_h1(
     records: Sequence[EpochRecord], reference: Reference, settings: WarningSettings, path: Path
 ) -> Path:
@@ -162,17 +183,7 @@ def plot_longest_h1(
         )
     ax.plot(times, ref, drawstyle="steps-mid", color="#1565c0", linewidth=0.8, label="reference")
     ax.plot(times, lengths, color="black", linewidth=1)
-    for level in Level:
-        mask = np.array([r.level == level for r in records])
-        if mask.any():
-            ax.scatter(
-                times[mask],
-                lengths[mask],
-                color=LEVEL_COLORS[level],
-                zorder=3,
-                s=28,
-                label=level.name,
-            )
+    _mark_levels(ax, times, lengths, records, size=28)
     for i in range(1, len(records)):
         if records[i].level != records[i - 1].level:
             level = Level(records[i].level)
@@ -205,17 +216,7 @@ def plot_h1_count(records: Sequence[EpochRecord], reference: Reference, path: Pa
     counts = np.array([r.features.get("h1_count", np.nan) for r in records])
     fig, ax = plt.subplots(figsize=(9, 3.5))
     ax.step(times, counts, where="mid", color="black", linewidth=1)
-    for level in Level:
-        mask = np.array([r.level == level for r in records])
-        if mask.any():
-            ax.scatter(
-                times[mask],
-                counts[mask],
-                color=LEVEL_COLORS[level],
-                s=22,
-                zorder=3,
-                label=level.name,
-            )
+    _mark_levels(ax, times, counts, records, size=22)
     if reference.band is not None:
         ax.axhline(
             reference.band.count_high,
