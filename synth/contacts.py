@@ -190,6 +190,9 @@ def build_pairs(
     )
 
 
+_NONE = np.zeros(0, dtype=np.int64)
+
+
 def pair_forces(
     pairs: Pairs,
     px: npt.NDArray[np.float64],
@@ -211,21 +214,22 @@ def pair_forces(
     """
     if len(pairs) == 0:
         return np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(0, dtype=np.int64)
-    take = np.take
+    # ndarray methods, not the np.* wrappers: this runs every step on small arrays,
+    # where the wrappers' dispatch costs as much as the work.
     i, j = pairs.i, pairs.j
-    dx = take(px, j)
-    dx -= take(px, i)
-    dy = take(py, j)
-    dy -= take(py, i)
+    dx = px.take(j)
+    dx -= px.take(i)
+    dy = py.take(j)
+    dy -= py.take(i)
     dist = np.sqrt(dx * dx + dy * dy)
     nx = dx
     nx /= dist
     ny = dy
     ny /= dist
-    dvx = take(vx, j)
-    dvx -= take(vx, i)
-    dvy = take(vy, j)
-    dvy -= take(vy, i)
+    dvx = vx.take(j)
+    dvx -= vx.take(i)
+    dvy = vy.take(j)
+    dvy -= vy.take(i)
     # Lever arms to the contact point split the centre distance in the ratio of
     # the radii, so the pair's forces and torques have zero net moment (angular
     # momentum is conserved even for a stretched bond).
@@ -235,8 +239,8 @@ def pair_forces(
     vn += dvy * ny
     vt = dvy * nx
     vt -= dvx * ny
-    vt -= take(w, i) * ri
-    vt -= take(w, j) * rj
+    vt -= w.take(i) * ri
+    vt -= w.take(j) * rj
     bonded = pairs.bonded
     gap = pairs.rest - dist  # > 0: compressed
     touching = gap > 0
@@ -255,7 +259,7 @@ def pair_forces(
     over = np.abs(fs) > shear_limit
     over |= -fn > pairs.tension
     over &= bonded
-    broke = np.flatnonzero(over)
+    broke = np.flatnonzero(over) if over.any() else _NONE
     if pairs.peak is not None:
         # Utilisation of each bond's strength (1 = failure), for the blast-damage rule.
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -272,7 +276,9 @@ def pair_forces(
         pairs.cohesion[broke] = 0.0
         pairs.tension[broke] = 0.0
     # Intact bonds are inside their limit (else they broke): one clip serves all.
-    np.clip(fs, -shear_limit, shear_limit, out=fs)
+    # The limit is never negative, so this is np.clip without its dispatch cost.
+    np.minimum(fs, shear_limit, out=fs)
+    np.maximum(fs, -shear_limit, out=fs)
     pairs.fs = fs
     fx_p = fn * nx
     fx_p -= fs * ny

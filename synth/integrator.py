@@ -122,6 +122,7 @@ class Model:
         self.pair_steps = 0
         self.particle_steps = 0
         self.rebuilds = 0
+        self._dash_on: bool | None = None  # fixed during run(); None: look at dash_x, dash_y
         self.pairs: Pairs = self._rebuild(None)
         self.dt = self.stable_dt()
 
@@ -237,8 +238,16 @@ class Model:
             self.dt if dt is None else dt,
             self.n,
         )
-        fx += self.ext_fx - self.dash_x * self.vx
-        fy += self.ext_fy - self.dash_y * self.vy
+        dash = self._dash_on
+        if dash is None:
+            dash = bool(self.dash_x.any() or self.dash_y.any())
+        if dash:
+            fx += self.ext_fx - self.dash_x * self.vx
+            fy += self.ext_fy - self.dash_y * self.vy
+        else:
+            # Rollers (no dashpots) on most steps: skip multiplying by zeros.
+            fx += self.ext_fx
+            fy += self.ext_fy
         if self.gravity:
             fy -= self.mass * self.gravity
         if self.pressure is not None and len(self.load_ids):
@@ -389,6 +398,20 @@ class Model:
         stop
             Checked every ``check_every`` steps.
         """
+        self._dash_on = bool(self.dash_x.any() or self.dash_y.any())
+        try:
+            self._run(duration, sleep, keep_awake, stop, what)
+        finally:
+            self._dash_on = None
+
+    def _run(
+        self,
+        duration: float,
+        sleep: bool,
+        keep_awake: Callable[[Model], npt.NDArray[np.bool_]] | None,
+        stop: Callable[[Model], bool] | None,
+        what: str,
+    ) -> None:
         t_end = self.t + duration
         chunk = max(1, self.sleep.check_every)
         while self.t < t_end - 0.5 * self.dt:
