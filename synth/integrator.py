@@ -82,7 +82,7 @@ class Model:
         *,
         thickness: float = 1.0,
         gravity: float = 0.0,
-        dt_safety: float = 0.5,
+        dt_safety: float = 0.75,
         skin: float | None = None,
         sleep: SleepPolicy | None = None,
     ):

@@ -59,7 +59,7 @@ class RunConfig:
     spin_damping: float = 20.0
     dynamic_damping: float = 0.0
     damping_ratio: float = 0.05
-    dt_safety: float = 0.5
+    dt_safety: float = 0.75
     settle_speed: float = 1e-3
     settle_cap: float = 2.0
     gravity_cap: float = 6.0

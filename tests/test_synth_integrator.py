@@ -1,12 +1,14 @@
 """Time integration: conservation laws, energy, stability, sleeping rock."""
 
+import inspect
+
 import numpy as np
 import pytest
 
 from synth.integrator import Model, SimulationError, SleepPolicy
 from synth.lattice import build_packing
 from synth.scene import Scene
-from synth.stages import contact_law, make_bonds
+from synth.stages import RunConfig, contact_law, make_bonds
 
 
 def bonded_patch(
@@ -62,8 +64,15 @@ def test_energy_drift_under_one_percent_over_10000_steps():
     drift = abs(e[-20:].mean() - e[:20].mean())
     assert drift < 0.01
     # Symplectic Euler's energy error oscillates, bounded, with amplitude O(omega dt):
-    # at the default step that is a few per cent for these highest modes.
+    # at dt_safety 0.5 that is about 12 % for these highest modes.
     assert np.abs(e - 1).max() < 0.15
+
+
+def test_energy_drift_under_one_percent_at_the_default_step():
+    default = inspect.signature(Model).parameters["dt_safety"].default
+    assert default == RunConfig().dt_safety
+    e = energy_series(dt_safety=default)
+    assert abs(e[-20:].mean() - e[:20].mean()) < 0.01
 
 
 def test_energy_fluctuation_shrinks_with_the_step():
