@@ -215,49 +215,60 @@ def pair_forces(
     if len(pairs) == 0:
         return np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(0, dtype=np.int64)
     # ndarray methods, not the np.* wrappers: this runs every step on small arrays,
-    # where the wrappers' dispatch costs as much as the work.
+    # where the wrappers' dispatch costs as much as the work. Every pair-length
+    # temporary lives in a buffer kept with the pairs: fresh arrays of 10,000 disks'
+    # pairs (230 kB) went back to the OS on free and were page-faulted in again on
+    # every step, a fifth of the step's time.
     i, j = pairs.i, pairs.j
-    dx = px.take(j)
-    dx -= px.take(i)
-    dy = py.take(j)
-    dy -= py.take(i)
-    dist = np.sqrt(dx * dx + dy * dy)
+    work = pairs.__dict__.get("_work")
+    if work is None or len(work[0]) != len(i):
+        work = [np.empty(len(i)) for _ in range(13)] + [np.empty(len(i), bool) for _ in range(2)]
+        pairs._work = work  # type: ignore[attr-defined]
+    dx, dy, dist, dvx, dvy, ri, rj, vn, vt, tmp, fn, fx_p, fy_p, touching, over = work
+    mul, sub = np.multiply, np.subtract
+    px.take(j, out=dx)
+    dx -= px.take(i, out=tmp)
+    py.take(j, out=dy)
+    dy -= py.take(i, out=tmp)
+    mul(dx, dx, out=dist)
+    dist += mul(dy, dy, out=tmp)
+    np.sqrt(dist, out=dist)
     nx = dx
     nx /= dist
     ny = dy
     ny /= dist
-    dvx = vx.take(j)
-    dvx -= vx.take(i)
-    dvy = vy.take(j)
-    dvy -= vy.take(i)
+    vx.take(j, out=dvx)
+    dvx -= vx.take(i, out=tmp)
+    vy.take(j, out=dvy)
+    dvy -= vy.take(i, out=tmp)
     # Lever arms to the contact point split the centre distance in the ratio of
     # the radii, so the pair's forces and torques have zero net moment (angular
     # momentum is conserved even for a stretched bond).
-    ri = pairs.arm_i * dist
-    rj = pairs.arm_j * dist
-    vn = dvx * nx
-    vn += dvy * ny
-    vt = dvy * nx
-    vt -= dvx * ny
-    vt -= w.take(i) * ri
-    vt -= w.take(j) * rj
+    mul(pairs.arm_i, dist, out=ri)
+    mul(pairs.arm_j, dist, out=rj)
+    mul(dvx, nx, out=vn)
+    vn += mul(dvy, ny, out=tmp)
+    mul(dvy, nx, out=vt)
+    vt -= mul(dvx, ny, out=tmp)
+    vt -= mul(w.take(i, out=tmp), ri, out=tmp)
+    vt -= mul(w.take(j, out=tmp), rj, out=tmp)
     bonded = pairs.bonded
-    gap = pairs.rest - dist  # > 0: compressed
-    touching = gap > 0
+    gap = sub(pairs.rest, dist, out=dvx)  # > 0: compressed; dvx is free from here
+    np.greater(gap, 0, out=touching)
     touching |= bonded
-    fn = pairs.kn * gap
-    fn -= pairs.cn * vn
+    mul(pairs.kn, gap, out=fn)
+    fn -= mul(pairs.cn, vn, out=tmp)
     fn *= touching
     vt *= pairs.ks
     vt *= dt
-    fs = pairs.fs - vt
+    fs = pairs.fs
+    fs -= vt
     fs *= touching
-    comp = np.maximum(fn, 0.0)
     # Contacts have zero cohesion, so this is also their Coulomb limit.
-    shear_limit = comp * pairs.tan_phi
+    shear_limit = mul(np.maximum(fn, 0.0, out=dvy), pairs.tan_phi, out=dvy)
     shear_limit += pairs.cohesion
-    over = np.abs(fs) > shear_limit
-    over |= -fn > pairs.tension
+    np.greater(np.abs(fs, out=tmp), shear_limit, out=over)
+    over |= np.greater(np.negative(fn, out=tmp), pairs.tension, out=touching)
     over &= bonded
     broke = np.flatnonzero(over) if over.any() else _NONE
     if pairs.peak is not None:
@@ -278,12 +289,11 @@ def pair_forces(
     # Intact bonds are inside their limit (else they broke): one clip serves all.
     # The limit is never negative, so this is np.clip without its dispatch cost.
     np.minimum(fs, shear_limit, out=fs)
-    np.maximum(fs, -shear_limit, out=fs)
-    pairs.fs = fs
-    fx_p = fn * nx
-    fx_p -= fs * ny
-    fy_p = fn * ny
-    fy_p += fs * nx
+    np.maximum(fs, np.negative(shear_limit, out=tmp), out=fs)
+    mul(fn, nx, out=fx_p)
+    fx_p -= mul(fs, ny, out=tmp)
+    mul(fn, ny, out=fy_p)
+    fy_p += mul(fs, nx, out=tmp)
     fx = np.bincount(j, fx_p, n)
     fx -= np.bincount(i, fx_p, n)
     fy = np.bincount(j, fy_p, n)

@@ -122,6 +122,7 @@ class Model:
         self.pair_steps = 0
         self.particle_steps = 0
         self.rebuilds = 0
+        self._weight: tuple = (None, 0.0, None)  # (mass array, gravity, mass * gravity)
         self._dash_on: bool | None = None  # fixed during run(); None: look at dash_x, dash_y
         self.pairs: Pairs = self._rebuild(None)
         self.dt = self.stable_dt()
@@ -249,7 +250,13 @@ class Model:
             fx += self.ext_fx
             fy += self.ext_fy
         if self.gravity:
-            fy -= self.mass * self.gravity
+            # The weights change only with the mass array (compact steps swap it in
+            # and out) or gravity; recomputing them every step cost two array passes.
+            w_mass, w_g, weight = self._weight
+            if w_mass is not self.mass or w_g != self.gravity:
+                weight = self.mass * self.gravity
+                self._weight = (self.mass, self.gravity, weight)
+            fy -= weight
         if self.pressure is not None and len(self.load_ids):
             p = self.pressure(self.t)
             if p:
