@@ -1,7 +1,9 @@
 """Benchmark of the synth DEM: step rate against pymunk, sequence wall times, time vs error.
 
 Run ``python benchmarks/bench_dem.py`` (add ``--quick`` to skip the default-preset
-sequence and the 40,000-disk size). Prints one table. pymunk is a benchmark-only
+sequence and the 40,000-disk size). Prints one table. Step rates are the best of
+``--repeat`` runs of each engine (the machine is shared; the best run is the least
+disturbed one), the same number of steps at every size. pymunk is a benchmark-only
 dependency (the ``bench`` extra); synth never imports it.
 """
 
@@ -90,7 +92,7 @@ def time_vs_error(blasts: int) -> list[tuple[str, float, float, float]]:
     base = preset("coarse")
     rows = []
     ref = None
-    for safety in (0.25, 0.5, 0.8):
+    for safety in (0.25, 0.5, 0.75, 0.8):
         t0 = time.perf_counter()
         s = simulate(base, RunConfig(blasts=blasts, dt_safety=safety), noise=0.0)
         wall = time.perf_counter() - t0
@@ -113,6 +115,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="step rates: best of this many runs, each engine"
+    )
     args = parser.parse_args()
     sizes = (2500, 10_000) if args.quick else (2500, 10_000, 40_000)
     load = os.getloadavg()
@@ -121,10 +126,18 @@ def main() -> None:
     print(f"{'measure':<46} {'synth':>12} {'pymunk':>12} {'ratio':>7}")
     print("-" * 80)
     for n in sizes:
-        steps = max(20, args.steps * 2500 // n)
-        full, n_real, _ = synth_rate(n, steps, sleep=False)
-        lazy, _, frac = synth_rate(n, steps, sleep=True)
-        ref = pymunk_rate(n, steps)
+        # The same number of steps at every size: pymunk's cost depends on the phase
+        # (falling disks close their 2 % gaps after 64 ms, 64 of its 1 ms steps), so
+        # fewer steps for larger scenes measured pymunk before any contact formed.
+        steps = args.steps
+        best = max(
+            (synth_rate(n, steps, sleep=False) for _ in range(args.repeat)), key=lambda r: r[0]
+        )
+        full, n_real, _ = best
+        lazy, _, frac = max(
+            (synth_rate(n, steps, sleep=True) for _ in range(args.repeat)), key=lambda r: r[0]
+        )
+        ref = max(pymunk_rate(n, steps) for _ in range(args.repeat))
         print(
             f"{f'particle-steps/s, {n_real} disks, every disk':<46} {full:12.3g} {ref:12.3g} "
             f"{full / ref:7.2f}"
