@@ -76,6 +76,30 @@ def test_newtons_third_law_and_zero_net_moment():
     assert moment == pytest.approx(0.0, abs=1e-9 * scale * 6)
 
 
+def test_force_buffers_carry_no_state_between_steps():
+    # pair_forces keeps its temporaries with the pair list; a fresh copy of the
+    # list (no buffers) must give the same forces and shear state at every step,
+    # and a step's results must not be overwritten by the next step.
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(0, 8, 30), rng.uniform(0, 8, 30)
+    m = Model(x, y, rng.uniform(0.8, 1.2, 30), 2500.0, no_bonds(), law(0.1))
+    everything = np.arange(len(m.pairs))
+    earlier, kept = None, None
+    for _ in range(4):
+        m.vx, m.vy, m.w = rng.normal(size=30), rng.normal(size=30), rng.normal(size=30)
+        fresh = m.pairs.take(everything)
+        got = pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 1e-4, 30)
+        want = pair_forces(fresh, m.px, m.py, m.vx, m.vy, m.w, m.r, 1e-4, 30)
+        for a, b in zip(got[:3], want[:3], strict=True):
+            assert np.array_equal(a, b)
+        assert np.array_equal(m.pairs.fs, fresh.fs)
+        if earlier is not None:
+            assert np.array_equal(earlier[0], kept)
+            assert not np.array_equal(earlier[0], got[0])
+        earlier, kept = got, got[0].copy()
+        m.px += 0.01 * rng.normal(size=30)
+
+
 def test_bond_breaks_in_tension_at_its_strength_and_never_heals():
     m = two_disks(one_bond(tension=1e5))
     stretch = 1e5 / KN
