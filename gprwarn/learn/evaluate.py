@@ -117,6 +117,21 @@ def displacement_statistic(seq: SiteSequence) -> npt.NDArray[np.float64]:
     return worst / sigma
 
 
+def _displacement_levels(
+    sequences: Sequence[SiteSequence],
+    stats: Sequence[npt.NDArray[np.float64]],
+    warning: float,
+    critical: float,
+) -> list[npt.NDArray[np.int64]]:
+    """The displacement alarm's levels at these thresholds (the reference epoch is OK)."""
+    out = []
+    for seq, x in zip(sequences, stats, strict=True):
+        levels = np.where(x > critical, 2, np.where(x > warning, 1, 0)).astype(np.int64)
+        levels[seq.reference_index] = 0
+        out.append(levels)
+    return out
+
+
 def calibrate_threshold(quiet_values: npt.ArrayLike, rate: float) -> float:
     """The smallest threshold whose alarm rate ``mean(values > t)`` does not exceed ``rate``."""
     values = np.sort(np.asarray(quiet_values, dtype=np.float64)[np.isfinite(quiet_values)])[::-1]
@@ -266,11 +281,7 @@ def evaluate_sequences(
     warn_t = calibrate_threshold(quiet_stats, m.quiet_false_alarm if quiet else 0.0)
     crit_t = calibrate_threshold(quiet_stats, critical_rate)
     crit_t = max(crit_t, warn_t)
-    disp = []
-    for s, x in zip(sequences, stats, strict=True):
-        lv = np.where(x > crit_t, 2, np.where(x > warn_t, 1, 0)).astype(np.int64)
-        lv[s.reference_index] = 0
-        disp.append(lv)
+    disp = _displacement_levels(sequences, stats, warn_t, crit_t)
     levels["displacement"] = disp
     scores["displacement"] = score(
         "displacement",
@@ -286,11 +297,7 @@ def evaluate_sequences(
     crit_d = max(calibrate_threshold(damaged_stats, m.damaged_critical), warn_t)
     if not math.isfinite(m.damaged_critical):
         crit_d = crit_t
-    disp_d = []
-    for s, x in zip(sequences, stats, strict=True):
-        lv = np.where(x > crit_d, 2, np.where(x > warn_t, 1, 0)).astype(np.int64)
-        lv[s.reference_index] = 0
-        disp_d.append(lv)
+    disp_d = _displacement_levels(sequences, stats, warn_t, crit_d)
     levels["displacement_damaged"] = disp_d
     scores["displacement_damaged"] = score(
         "displacement_damaged",
