@@ -8,11 +8,12 @@ state is one survey epoch of block centroids (docs/SIMULATOR.md).
 from synth.blast import STUDY_PEAK_PRESSURE, Pulse
 from synth.integrator import Model, SimulationError, SleepPolicy
 from synth.run import simulate
-from synth.scene import PRESETS, JointProperties, JointSet, Material, Scene, preset
+from synth.scene import DEFAULT_K0, PRESETS, JointProperties, JointSet, Material, Scene, preset
 from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig, Simulation
 
 __all__ = [
     "DEFAULT_CALIBRATION",
+    "DEFAULT_K0",
     "PRESETS",
     "STUDY_PEAK_PRESSURE",
     "Epoch",

@@ -67,6 +67,15 @@ class JointProperties:
     tensile_strength: float = 0.0  # Pa
 
 
+#: Horizontal to vertical stress ratio of the scene. Our blocks are rigid disk
+#: assemblies: at the elastic 0.43 a single keyblock at the crown falls out
+#: between two surveys (0.02 m to 1.25 m in one blast), where the study's
+#: deformable blocks sag. Horizontal stress clamps the roof into an arch, and at
+#: 1.5 (a common ratio at shallow depth) the roof sags 0.33 -> 0.52 -> 0.90 ->
+#: 1.45 m over blasts 4-7 before it falls (docs/SIMULATOR.md, "Roof clamping").
+DEFAULT_K0 = 1.5
+
+
 @dataclass(frozen=True)
 class Scene:
     """The 2-D tunnel scene with the study's defaults (plane strain, unit thickness).
@@ -86,7 +95,8 @@ class Scene:
         ks/kn of the rock contacts (the lattice cannot match both wave speeds;
         see docs/SIMULATOR.md).
     k0
-        Initial horizontal to vertical stress ratio; None for nu/(1-nu).
+        Initial horizontal to vertical stress ratio (default :data:`DEFAULT_K0`);
+        None for the elastic gravity state nu/(1-nu).
     strength_cv
         Coefficient of variation of the bond strengths (lognormal), drawn from
         the run's seed, so seeds give different but statistically equal rock.
@@ -106,16 +116,16 @@ class Scene:
     shear_ratio: float = 0.25
     strength_cv: float = 0.1
     gravity: float = 9.81
-    k0: float | None = None
+    k0: float | None = DEFAULT_K0
 
     @property
     def lateral_stress_ratio(self) -> float:
         """K0 = sigma_h / sigma_v of the initial (geostatic) stress.
 
-        Default nu / (1 - nu) of the rock: what gravity on rollers gives an
-        elastic rock with the study's moduli (0.43). The lattice's own Poisson
-        ratio would give 0.30, below 1/3, which puts the horizontal bonds in
-        tension and opens every joint of zero tensile strength.
+        ``k0=None`` gives nu / (1 - nu) of the rock (0.43), what gravity on
+        rollers gives an elastic rock with the study's moduli; the lattice's own
+        Poisson ratio would give 0.30, below 1/3, which puts the horizontal bonds
+        in tension and opens every joint of zero tensile strength.
         """
         if self.k0 is not None:
             return self.k0

@@ -491,6 +491,17 @@ def test_blast_sample_warns_no_later_than_one_epoch_after_the_band(blast_sample)
     assert all(x == Level.OK for x in levels[: raised[0]])
 
 
+def test_blast_sample_is_critical_before_the_crown_has_moved_1_m(blast_sample):
+    survey, _, levels = blast_sample
+    crown = survey.truth["truth_crown_displacement"]
+    past_1m = int(np.argmax(crown > 1.0))
+    assert crown[past_1m] > 1.0 and past_1m > 1, "the sample's crown must pass 1 m late enough"
+    assert Level.CRITICAL in levels[:past_1m]
+    # and stays at least at WARNING from the first CRITICAL on, while the roof keeps moving
+    first = levels.index(Level.CRITICAL)
+    assert all(x in (Level.WARNING, Level.CRITICAL) for x in levels[first:])
+
+
 def test_a_batch_refers_the_site_to_its_event_0_whatever_the_order(tmp_path):
     survey = site_survey(convergence=CLOSING[:8])
     files = []

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from synth.scene import PRESETS, Scene, preset
+from synth.scene import DEFAULT_K0, PRESETS, Scene, preset
 
 
 def test_defaults_are_the_studys():
@@ -70,13 +70,14 @@ def test_distance_to_opening():
     assert s.distance_to_opening(np.array([cx]), np.array([50.0]))[0] == 0.0
 
 
-def test_k0_default_from_poisson_ratio():
-    s = Scene()
+def test_k0_elastic_from_poisson_ratio_and_the_default():
+    s = Scene(k0=None)
     k, g = s.rock.bulk_modulus, s.rock.shear_modulus
     nu = (3 * k - 2 * g) / (2 * (3 * k + g))
     assert nu == pytest.approx(0.30, abs=0.005)
     assert s.lateral_stress_ratio == pytest.approx(nu / (1 - nu))
     assert Scene(k0=1.0).lateral_stress_ratio == 1.0
+    assert Scene().lateral_stress_ratio == DEFAULT_K0 == 1.5
 
 
 def test_presets():

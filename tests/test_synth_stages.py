@@ -31,13 +31,17 @@ def test_vertical_stress_at_depth_is_rho_g_h():
 
 
 def test_settled_scene_does_not_drift_without_blast():
-    sim = Simulation(SMALL, RunConfig())
+    # The elastic stress state: at the default K0 = 1.5 one bond at the wall foot
+    # of this small opening sits at its strength, and breaks (a spall) as soon as
+    # damping is off, boundaries swapped or not. What is tested here is the swap.
+    scene = SMALL.with_(k0=None)
+    sim = Simulation(scene, RunConfig())
     sim.prepare()
     m = sim.model
     x0, y0 = m.px.copy(), m.py.copy()
-    rho = SMALL.rock.density
+    rho = scene.rock.density
     replace_rollers_by_dashpots(
-        m, sim.boundary, rho * SMALL.lattice_p_wave_speed(), rho * SMALL.lattice_s_wave_speed()
+        m, sim.boundary, rho * scene.lattice_p_wave_speed(), rho * scene.lattice_s_wave_speed()
     )
     m.local_damping = 0.0
     m.run(0.2)
