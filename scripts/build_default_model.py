@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: The default model's campaign: fixed seed, training bins of every parameter range.
 CAMPAIGN = {
-    "sequences": 64,
+    "sequences": 128,
     "seed": 2026,
     "blasts": 10,
     "quiet_fraction": 0.375,
