@@ -27,10 +27,18 @@ other processes: an ``eigh`` of 1000 x 1000 takes 1.7-5 s with 2 threads and
 0.33 s with 1 (load average 5). ``--blas-threads 1`` gives every model the
 same single thread and far steadier figures.
 
-Table 2: hyperparameter search over the same (gamma, sigma) grid: the
+Tables 2 and 3: hyperparameter search over the same (gamma, sigma) grid: the
 closed-form leave-one-out selector ``LSSVMRegressorCV`` against
-``GridSearchCV(LSSVMRegressor(compute_loo=False), cv=5)``, time, chosen
-hyperparameters and test RMSE of the chosen model.
+``GridSearchCV(LSSVMRegressor(compute_loo=False), cv=5)``, time (best of the
+same number of rounds for both), chosen hyperparameters and test RMSE of the
+chosen model. Table 4: what the selectors spend per width, ``loo_path``
+(tridiagonal reduction) against the same path through a full ``eigh`` (the
+first version, kept here as the reference), and how far apart their residuals
+are. Table 2 searches the selector's default grid (what
+``LSSVMRegressorCV()`` searches: 17 gammas x 5 widths), Table 3 a smaller one
+(11 x 5): the selector's cost is one reduction of K per width, the grid
+search's 5 factorisations per grid point, so the ratio grows with the number
+of gammas per width.
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ import time
 import warnings
 
 import numpy as np
+import scipy.linalg
 from sklearn.datasets import make_friedman1
 from sklearn.kernel_ridge import KernelRidge
 from sklearn.model_selection import GridSearchCV
@@ -48,10 +57,13 @@ from sklearn.svm import SVR
 from threadpoolctl import threadpool_limits
 
 from gprwarn.lssvm import LSSVMRegressor, LSSVMRegressorCV
+from gprwarn.lssvm._base import default_sigma, kernel_matrix, loo_path
+from gprwarn.lssvm.cv import DEFAULT_GAMMAS, DEFAULT_SIGMA_FACTORS
 
 GAMMA, SIGMA = 100.0, 3.0
-SEARCH_GAMMAS = tuple(float(g) for g in np.logspace(-1, 4, 11))
-SEARCH_SIGMAS = (1.0, 2.0, 3.0, 4.5, 7.0)
+#: a smaller grid than the selector's default, to show how the ratio scales with it
+SMALL_GAMMAS = tuple(float(g) for g in np.logspace(-1, 4, 11))
+SMALL_SIGMAS = (1.0, 2.0, 3.0, 4.5, 7.0)
 
 
 def load() -> str:
@@ -141,28 +153,29 @@ def fit_table(sizes: list[int], landmarks: list[int]) -> None:
     print()
 
 
-def search_table(sizes: list[int]) -> None:
-    grid = f"{len(SEARCH_GAMMAS)} gammas 1e-1..1e4 x {len(SEARCH_SIGMAS)} sigmas"
-    print(f"Table 2: hyperparameter search over {grid}; {load()}")
+def search_table(title: str, sizes: list[int], gammas, sigmas) -> None:
+    grid = f"{len(gammas)} gammas {min(gammas):.0e}..{max(gammas):.0e} x {len(sigmas)} sigmas"
+    print(f"{title}: hyperparameter search over {grid}; {load()}")
     print(
         f"{'n':>6} {'selector':<22} {'time s':>9} {'ratio':>7} {'gamma':>9} {'sigma':>6}"
         f" {'test RMSE':>10}"
     )
     for n in sizes:
         X, y, Xt, yt = data(n, seed=1)
+        repeats = 3 if n <= 500 else 2  # the same for both selectors
         t_loo, cv = timed(
-            lambda X=X, y=y: LSSVMRegressorCV(
-                gammas=SEARCH_GAMMAS, sigmas=SEARCH_SIGMAS, standardize=False
-            ).fit(X, y),
-            3 if n <= 1000 else 1,
+            lambda X=X, y=y: LSSVMRegressorCV(gammas=gammas, sigmas=sigmas, standardize=False).fit(
+                X, y
+            ),
+            repeats,
         )
         search = GridSearchCV(
             LSSVMRegressor(standardize=False, compute_loo=False),
-            {"gamma": list(SEARCH_GAMMAS), "sigma": list(SEARCH_SIGMAS)},
+            {"gamma": list(gammas), "sigma": list(sigmas)},
             cv=5,
             scoring="neg_mean_squared_error",
         )
-        t_grid, _ = timed(lambda s=search, X=X, y=y: s.fit(X, y), 1)
+        t_grid, _ = timed(lambda s=search, X=X, y=y: s.fit(X, y), repeats)
         best = search.best_params_
         rows = [
             ("LSSVMRegressorCV (LOO)", t_loo, cv.gamma_, cv.sigma_, cv.predict(Xt)),
@@ -172,6 +185,43 @@ def search_table(sizes: list[int]) -> None:
             print(
                 f"{n:>6} {name:<22} {t:9.3f} {t_grid / t:7.1f} {g:9.3g} {s:6.3g}"
                 f" {rmse(pred, yt):10.4f}"
+            )
+    print()
+
+
+def eigh_loo_path(K: np.ndarray, Y: np.ndarray, gammas) -> np.ndarray:
+    """The reference: the grid path through a full eigendecomposition (the first version)."""
+    n = K.shape[0]
+    s, V = scipy.linalg.eigh(K, driver="evd")
+    s = np.maximum(s, n * np.finfo(np.float64).eps * max(float(s[-1]), np.finfo(np.float64).tiny))
+    V2, Vt1, VtY = V**2, V.sum(axis=0), V.T @ Y
+    out = np.empty((len(gammas), n, Y.shape[1]))
+    for g, gamma in enumerate(gammas):
+        d = 1.0 / (s + 1.0 / gamma)
+        nu, v = V @ (d * Vt1), V @ (d[:, None] * VtY)
+        alpha = v - np.outer(nu, v.sum(axis=0) / nu.sum())
+        out[g] = alpha / (V2 @ d - nu**2 / nu.sum())[:, None]
+    return out
+
+
+def path_table(sizes: list[int]) -> None:
+    print(f"Table 4: the grid path of one width, tridiagonal (loo_path) vs eigh; {load()}")
+    print(
+        f"{'n':>6} {'gammas':>6} {'eigh s':>9} {'loo_path s':>11} {'speed-up':>9}"
+        f" {'max rel diff':>13}"
+    )
+    for n in sizes:
+        X, y, _, _ = data(n, seed=2)
+        K = kernel_matrix(X, X, "rbf", sigma=3.0, degree=3, coef0=1.0, kernel_params=None)
+        Y = (y - y.mean())[:, None] / y.std()
+        for gammas in (SMALL_GAMMAS, DEFAULT_GAMMAS):
+            repeats = 5 if n <= 1000 else 2
+            t_ref, ref = timed(lambda K=K, Y=Y, g=gammas: eigh_loo_path(K, Y, g), repeats)
+            t_new, new = timed(lambda K=K, Y=Y, g=gammas: loo_path(K, Y, g), repeats)
+            diff = np.abs(new - ref).max() / np.abs(ref).max()
+            print(
+                f"{n:>6} {len(gammas):>6} {t_ref:9.4f} {t_new:11.4f} {t_ref / t_new:9.2f}"
+                f" {diff:13.1e}"
             )
     print()
 
@@ -192,14 +242,17 @@ def main() -> None:
     warnings.simplefilter("error")  # a jitter or convergence warning would void the figures
     print(f"BLAS threads: {args.blas_threads or 'default'}")
     with threadpool_limits(limits=args.blas_threads, user_api="blas"):
-        # The search table's middle sizes show where the ratio crosses 10: it falls
-        # as n grows, one eigh per width against 5 x G Cholesky factorisations.
+        # The search tables' middle sizes show how the ratio falls as n grows: one
+        # tridiagonal reduction per width against 5 x G Cholesky factorisations.
         search_sizes = [100, 250, 500, 1000]
         if args.quick:
             fit_table([100, 1000], args.landmarks)
         else:
             fit_table([100, 1000, 5000, 20000], args.landmarks)
-        search_table(search_sizes)
+        default_sigmas = tuple(default_sigma(10) * f for f in DEFAULT_SIGMA_FACTORS)
+        search_table("Table 2", search_sizes, DEFAULT_GAMMAS, default_sigmas)
+        search_table("Table 3", search_sizes, SMALL_GAMMAS, SMALL_SIGMAS)
+        path_table([100, 250, 500, 1000] if args.quick else [100, 250, 500, 1000, 2000])
 
 
 if __name__ == "__main__":

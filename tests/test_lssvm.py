@@ -151,7 +151,7 @@ def test_closed_form_loo_equals_refits(data, kernel, gamma):
     assert relative(model.loo_residuals_, expected) < 1e-7
 
 
-def test_eigen_loo_path_equals_refits(data):
+def test_loo_path_equals_refits(data):
     X, y = data
     Xs = standardized(X)[:30]
     y = y[:30]
@@ -160,6 +160,30 @@ def test_eigen_loo_path_equals_refits(data):
     for g, gamma in enumerate(gammas):
         expected = brute_force_loo(Xs, y, gamma=gamma, sigma=1.0)
         assert relative(path[g, :, 0], expected) < 1e-7
+
+
+def test_loo_path_diagonal_equals_a_dense_inverse_at_larger_n():
+    # n = 300 runs the sweep over k far enough for rounding to accumulate; the
+    # reference is the bordered system's inverse, formed densely.
+    rng = np.random.default_rng(3)
+    X, Y = rng.standard_normal((300, 4)), rng.standard_normal((300, 2))
+    K = rbf_kernel(X, gamma=0.25)
+    for gamma in (1e-2, 10.0, 1e5):
+        A = np.block(
+            [[np.zeros((1, 1)), np.ones((1, 300))], [np.ones((300, 1)), K + np.eye(300) / gamma]]
+        )
+        A_inv = np.linalg.inv(A)
+        sol = A_inv @ np.vstack([np.zeros((1, 2)), Y])
+        expected = sol[1:] / np.diag(A_inv)[1:, None]
+        assert relative(loo_path(K, Y, [gamma])[0], expected) < 1e-7
+
+
+def test_loo_path_of_one_and_two_samples():
+    K2 = np.array([[1.0, 0.5], [0.5, 1.0]])
+    # two samples: leaving one out predicts the other's target through the bias alone
+    np.testing.assert_allclose(loo_path(K2, np.array([[1.0], [3.0]]), [1.0])[0, :, 0], [-2.0, 2.0])
+    with np.errstate(invalid="ignore"):
+        assert loo_path(np.ones((1, 1)), np.ones((1, 1)), [1.0]).shape == (1, 1, 1)
 
 
 def test_fixed_size_loo_equals_refits_of_the_primal_on_fixed_features(data):

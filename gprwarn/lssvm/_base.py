@@ -12,7 +12,7 @@ output column of a multi-output problem reuses the same factor.
 Leave-one-out residuals have the closed form ``r_i = alpha_i / [A^-1]_ii`` with
 ``[A^-1]_ii = [H^-1]_ii - nu_i^2 / 1'nu`` (A the bordered matrix), so model
 selection needs no refits. For a grid of ``gamma`` values the kernel matrix is
-diagonalised once and every ``gamma`` then costs O(n^2).
+reduced to tridiagonal form once and every ``gamma`` then costs O(n^2).
 
 Jitter policy
 -------------
@@ -201,14 +201,30 @@ def loo_residuals(
     return alpha / a_inv_diag[:, None]
 
 
-def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
-    """Leave-one-out residuals for every ``gamma`` of a grid, from one eigendecomposition.
+def _ldl_tridiagonal(diag: FloatArray, off: FloatArray) -> tuple[FloatArray, FloatArray, int]:
+    """``L D L'`` of a symmetric tridiagonal matrix (LAPACK ``dpttrf``); info > 0: not PD."""
+    if len(diag) == 1:  # the wrapper refuses an empty off-diagonal
+        return diag, off, int(not diag[0] > 0)
+    return scipy.linalg.lapack.dpttrf(diag, off)
 
-    With ``K = V diag(s) V'``, ``H^-1 = V diag(1 / (s + 1/gamma)) V'``, so each
-    ``gamma`` costs O(n^2) once ``V'1`` and ``V'Y`` are known. Eigenvalues are
-    clipped below at ``n * eps * max(s)``: ``K`` is positive semi-definite, and
-    its negative rounding-level eigenvalues would otherwise make ``s + 1/gamma``
-    vanish for huge ``gamma`` (the same floor as the first jitter step).
+
+def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
+    """Leave-one-out residuals for every ``gamma`` of a grid, from one tridiagonal reduction.
+
+    ``K = P T P'`` with ``P`` orthogonal and ``T`` tridiagonal (Householder,
+    LAPACK ``dsytrd``, ``P`` formed by ``dorgqr``: 8n^3/3 flops, about 0.6 of a
+    full ``eigh``, whose back-transformation of the eigenvectors is not needed).
+    Then ``H = P (T + I/gamma) P'`` and every ``gamma`` costs O(n^2):
+    ``T + I/gamma = L D L'`` (``dpttrf``, O(n)), ``H^-1 [1, Y] = P (T + I/gamma)^-1
+    P'[1, Y]``, and ``diag(H^-1)_i = sum_k (L^-1 P')_ki^2 / D_k``, one forward
+    sweep over ``k`` for all gammas at once.
+
+    ``K`` is positive semi-definite, but the rounding of ``T`` can make ``T +
+    I/gamma`` indefinite when ``1/gamma`` is below it (``gamma`` around 1e12,
+    duplicate samples). Then the smallest ``10^k n eps mean(diag K)``, k = 0 ...
+    8, that factorises is added to ``1/gamma``: the jitter ladder of
+    :func:`cholesky_jittered`, without its warning (the refit of the chosen
+    point warns if it needs one).
 
     Parameters
     ----------
@@ -225,23 +241,54 @@ def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
     """
     if not np.all(np.isfinite(K)):
         raise ValueError("kernel matrix has non-finite entries: check the kernel parameters")
-    n = K.shape[0]
-    s, V = scipy.linalg.eigh(K, driver="evd")
-    floor = n * np.finfo(np.float64).eps * max(float(s[-1]), np.finfo(np.float64).tiny)
-    s = np.maximum(s, floor)
-    V2 = V**2
-    Vt1 = V.sum(axis=0)
-    VtY = V.T @ Y
-    out = np.empty((len(np.atleast_1d(gammas)), n, Y.shape[1]))
-    for g, gamma in enumerate(np.atleast_1d(gammas)):
-        d = 1.0 / (s + 1.0 / gamma)
-        nu = V @ (d * Vt1)
-        v = V @ (d[:, None] * VtY)
-        b = v.sum(axis=0) / nu.sum()
-        alpha = v - np.outer(nu, b)
-        a_inv_diag = V2 @ d - nu**2 / nu.sum()
-        out[g] = alpha / a_inv_diag[:, None]
-    return out
+    gammas = np.atleast_1d(np.asarray(gammas, dtype=np.float64))
+    n, m, g_count = K.shape[0], Y.shape[1], len(gammas)
+    lapack = scipy.linalg.lapack
+    P = np.zeros((n, n), order="F")
+    P[0, 0] = 1.0
+    if n > 1:
+        work = int(lapack.dsytrd_lwork(n, lower=1)[0])
+        c, diag, off, tau, _ = lapack.dsytrd(K, lower=1, lwork=max(work, 1))
+        P[1:, 1:] = lapack.dorgqr(c[1:, :-1], tau, lwork=max(64 * n, 1))[0]
+    else:
+        diag, off = K[0].astype(np.float64), np.zeros(0)
+    PT = P.T  # C-contiguous: row k is column k of P
+    B = PT @ np.column_stack([np.ones(n), Y])
+    pivots = np.empty((g_count, n))
+    lower = np.empty((g_count, max(n - 1, 0)))
+    Z = np.empty((n, g_count, m + 1))
+    scale = max(float(np.mean(np.abs(diag))), np.finfo(np.float64).tiny)
+    base = n * np.finfo(np.float64).eps * scale
+    for g, gamma in enumerate(gammas):
+        for jitter in (0.0, *(base * 10.0**k for k in range(_JITTER_STEPS))):
+            d, e, info = _ldl_tridiagonal(diag + (1.0 / gamma + jitter), off)
+            if info == 0:
+                break
+        else:
+            raise np.linalg.LinAlgError(
+                f"K + I/gamma (gamma {gamma:g}) is not positive definite even after adding "
+                f"{jitter:.3g} to its diagonal: the kernel is not positive semi-definite"
+            )
+        pivots[g], lower[g] = d, e
+        Z[:, g, :] = lapack.dpttrs(d, e, B)[0] if n > 1 else B / d[0]
+    solved = (P @ Z.reshape(n, -1)).reshape(n, g_count, m + 1)
+    nu, v = solved[:, :, 0].T, solved[:, :, 1:].transpose(1, 0, 2)  # (g, n), (g, n, m)
+    # diag(H^-1) for all gammas: W holds row k of L^-1 P' for each gamma in turn.
+    inv_pivots = 1.0 / pivots
+    W = np.repeat(PT[:1], g_count, axis=0)
+    h_inv_diag = W**2 * inv_pivots[:, :1]
+    square = np.empty_like(W)
+    for k in range(1, n):
+        W *= -lower[:, k - 1 : k]
+        W += PT[k]
+        np.square(W, out=square)
+        square *= inv_pivots[:, k : k + 1]
+        h_inv_diag += square
+    nu_sum = nu.sum(axis=1)
+    b = v.sum(axis=1) / nu_sum[:, None]  # (g, m)
+    alpha = v - nu[:, :, None] * b[:, None, :]
+    a_inv_diag = h_inv_diag - nu**2 / nu_sum[:, None]
+    return alpha / a_inv_diag[:, :, None]
 
 
 # ---------------------------------------------------------------- estimator core

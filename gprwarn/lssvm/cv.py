@@ -1,6 +1,6 @@
 """Hyperparameter selection from closed-form leave-one-out residuals (like ``RidgeCV``).
 
-For each kernel width the kernel matrix is built and diagonalised once
+For each kernel width the kernel matrix is built and reduced to tridiagonal form once
 (:func:`gprwarn.lssvm._base.loo_path`); every ``gamma`` of the grid then costs
 O(n^2), and no model is refitted until the chosen one. The selection is exact
 leave-one-out (not k-fold), on the exact LS-SVM; the fixed-size option is not
