@@ -71,8 +71,9 @@ class JointProperties:
 #: assemblies: at the elastic 0.43 a single keyblock at the crown falls out
 #: between two surveys (0.02 m to 1.25 m in one blast), where the study's
 #: deformable blocks sag. Horizontal stress clamps the roof into an arch, and at
-#: 1.5 (a common ratio at shallow depth) the roof sags 0.33 -> 0.52 -> 0.90 ->
-#: 1.45 m over blasts 4-7 before it falls (docs/SIMULATOR.md, "Roof clamping").
+#: 1.5 (shallow rock usually carries more horizontal stress than vertical) the
+#: roof sags 0.33 -> 0.52 -> 0.90 -> 1.45 m over blasts 4-7 before it falls
+#: (docs/SIMULATOR.md, "Roof clamping").
 DEFAULT_K0 = 1.5
 
 
