@@ -296,7 +296,12 @@ def test_operating_point_keeps_out_of_site_false_alarms(model, sequences):
     """Brute force: refit without each fold of sites, score its stable epochs, count alarms."""
     from sklearn.model_selection import GroupKFold
 
-    from gprwarn.learn.model import FALSE_ALARM_TARGET, OPERATING_FOLDS, alarm_scores
+    from gprwarn.learn.model import (
+        DETECTION_TARGET,
+        FALSE_ALARM_TARGET,
+        OPERATING_FOLDS,
+        alarm_scores,
+    )
     from gprwarn.lssvm import LSSVMClassifier
 
     X, y, groups = training_set(sequences)
@@ -314,12 +319,43 @@ def test_operating_point_keeps_out_of_site_false_alarms(model, sequences):
     for key, score in (("warning", warn), ("critical", crit)):
         alarms = stable & gates & (score > point[key])
         assert alarms.sum() <= FALSE_ALARM_TARGET * stable.sum()
-        # never below the argmax classifier's 0; above it, the smallest allowed threshold
-        assert point[key] >= 0.0
-        if point[key] > 0.0:
+        if point[key] > 0.0:  # above the argmax classifier's 0: the smallest allowed threshold
             assert np.isclose(score[stable & gates], point[key], rtol=1e-9).any()
+    assert point["warning"] >= 0.0
+    # below 0 only to give CRITICAL to the detection target of the imminent epochs
+    imminent = (y == State.COLLAPSE_IMMINENT) & ~first
+    detected = (imminent & gates & (crit > point["critical"])).sum() / imminent.sum()
+    if point["critical"] < 0.0:
+        assert detected >= DETECTION_TARGET
+        assert (imminent & gates & (crit > 0.0)).sum() / imminent.sum() < DETECTION_TARGET
     states, _, _ = model.assess(X)
     assert set(np.unique(states)) <= {0, 1, 2}
+
+
+def test_critical_threshold_goes_below_0_only_as_far_as_the_detection_target():
+    from gprwarn.learn.model import operating_point
+
+    classes = [0, 1, 2]
+    # 20 imminent epochs whose critical scores are -1.9, -1.8, ..., 0.0; 100 stable far below
+    crit_imminent = np.linspace(-1.9, 0.0, 20)
+    imminent = np.stack([np.full(20, -1.0), -1.0 - crit_imminent, np.full(20, -1.0)], axis=1)
+    imminent[:, 2] = np.maximum(imminent[:, 0], imminent[:, 1]) + crit_imminent
+    stable = np.tile([1.0, -1.0, -9.0], (100, 1))
+    decisions = np.vstack([stable, imminent])
+    y = np.r_[np.zeros(100, dtype=np.int64), np.full(20, 2)]
+    # 0 detects none of them; 95 % of 20 = 19 must score above: just below the 19th highest
+    point = operating_point(decisions, classes, y, target=0.01, detection=0.95)
+    assert np.nextafter(crit_imminent[1], -np.inf) == pytest.approx(point["critical"], abs=0)
+    # a closed gate is a miss: with the top two behind it, all 18 others are needed
+    gates = np.r_[np.ones(100, bool), np.ones(18, bool), False, False]
+    point = operating_point(decisions, classes, y, target=0.01, gates=gates, detection=0.95)
+    assert point["critical"] < crit_imminent[0]
+    # never below what the false-alarm target allows: stable epochs scoring -0.5
+    decisions[:100] = [0.0, -1.0, -0.5]
+    point = operating_point(decisions, classes, y, target=0.01, detection=0.95)
+    assert point["critical"] == pytest.approx(-0.5)
+    # detection=0: the plain rule, never below 0
+    assert operating_point(decisions, classes, y, target=0.01, detection=0.0)["critical"] == 0.0
 
 
 def seq_gates(seq):

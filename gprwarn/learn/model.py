@@ -5,8 +5,9 @@ kernel, inputs standardised) on the per-epoch inputs of
 :mod:`gprwarn.learn.inputs`, labelled with the states of
 :mod:`gprwarn.learn.labels`; ``(gamma, sigma)`` are chosen by the closed-form
 leave-one-out selector. Its operating point (thresholds on the two alarm
-scores) is set on out-of-site decisions of the training epochs labelled
-stable, through the model's gate (:func:`gprwarn.learn.inputs.gate_open`).
+scores) is set on out-of-site decisions of the training epochs, through the
+model's gate (:func:`gprwarn.learn.inputs.gate_open`): false alarms on those
+labelled stable, and CRITICAL on those labelled collapse imminent.
 
 The file format (plain JSON, checksummed, arrays as base64 bytes) and the
 numpy predictor that monitoring uses live in :mod:`gprwarn.learn.predict`,
@@ -67,13 +68,16 @@ __all__ = [
 ]
 
 #: Hyperparameter grid of the leave-one-out selector (the LS-SVM's defaults, thinned:
-#: a campaign has hundreds of epochs, and the selector costs one eigendecomposition per width).
+#: a campaign has hundreds of epochs, and the selector costs one reduction of K per width).
 GAMMAS: tuple[float, ...] = tuple(float(g) for g in np.logspace(-1, 5, 13))
 SIGMA_FACTORS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0)
 
 
 #: False-alarm rate the operating point allows on the training epochs labelled stable.
 FALSE_ALARM_TARGET = 0.01
+#: Share of the training epochs labelled collapse imminent that the operating point
+#: gives CRITICAL (out of site), lowering the critical threshold below 0 if needed.
+DETECTION_TARGET = 0.95
 #: Folds of sites for the out-of-site decisions the operating point is set on.
 OPERATING_FOLDS = 8
 
@@ -120,8 +124,9 @@ def operating_point(
     y: npt.NDArray[np.int64],
     target: float = FALSE_ALARM_TARGET,
     gates: npt.NDArray[np.bool_] | None = None,
+    detection: float = DETECTION_TARGET,
 ) -> dict[str, float]:
-    """Thresholds of the two scores that keep the stable epochs' false alarms at ``target``.
+    """Thresholds of the two scores: false alarms at ``target``, CRITICAL on ``detection``.
 
     ``decisions`` are out-of-site decision values (:func:`out_of_site_decisions`)
     of training epochs, ``gates`` whether the model's gate lets each of them
@@ -131,6 +136,14 @@ def operating_point(
     never below 0, the plain argmax classifier's: when the gate alone keeps
     the stable epochs quiet enough, the classifier decides as it was fitted
     instead of alarming on every epoch the gate lets through.
+
+    One exception, for the critical threshold: where 0 gives CRITICAL to fewer
+    than ``detection`` of the collapse-imminent epochs (a closed gate counts as
+    a miss), it goes down to the highest value that reaches that share, or to
+    the lowest imminent score the gate lets through if none does, but never
+    below what the false-alarm target allows. The price is paid on damaged
+    epochs, which then reach CRITICAL more often; ``detection=0`` restores the
+    plain rule.
     """
     warn, crit = alarm_scores(decisions, classes)
     stable = y == labels.State.STABLE
@@ -142,7 +155,32 @@ def operating_point(
         values = np.sort(score[passed & np.isfinite(score)])[::-1]
         t = float(values[allowed]) if allowed < values.size else -math.inf
         point[key] = max(t, 0.0)
+        if key == "critical":
+            point[key] = max(t, min(0.0, _detecting_threshold(crit, y, gates, detection)))
+    point["detection_target"] = detection
     return point
+
+
+def _detecting_threshold(
+    crit: npt.NDArray[np.float64],
+    y: npt.NDArray[np.int64],
+    gates: npt.NDArray[np.bool_] | None,
+    detection: float,
+) -> float:
+    """The highest critical threshold giving CRITICAL to ``detection`` of the imminent epochs."""
+    imminent = y == labels.State.COLLAPSE_IMMINENT
+    n = int(imminent.sum())
+    if n == 0 or detection <= 0:
+        return math.inf
+    passed = imminent if gates is None else imminent & np.asarray(gates, dtype=bool)
+    values = np.sort(crit[passed & np.isfinite(crit)])[::-1]
+    if values.size == 0:
+        return math.inf
+    needed = math.ceil(detection * n - 1e-9)  # epochs that must score above the threshold
+    if needed > values.size:
+        needed = values.size
+    # strictly above: just below the needed-th highest score
+    return float(np.nextafter(values[needed - 1], -math.inf))
 
 
 def _training_rows(
