@@ -63,6 +63,7 @@ def simulate(
         "synth_particle_radius": float(scene.particle_radius),
         "synth_peak_pressure": float(config.pulse.peak),
         "synth_calibration": float(config.pulse.calibration),
+        "synth_k0": float(scene.lateral_stress_ratio),
         "synth_seed": int(config.seed),
         "synth_blasts": int(config.blasts),
     }

@@ -62,6 +62,8 @@ def test_same_seed_same_file_other_seed_other_rock(tmp_path):
     assert not np.array_equal(sa.positions, sc.positions)
     # The seed changes the rock (bond strengths), not only the noise.
     assert not np.array_equal(sa.truth["truth_broken_fraction"], sc.truth["truth_broken_fraction"])
+    # The file says how it was made, the stress ratio included.
+    assert sa.attrs["synth_seed"] == 7 and sa.attrs["synth_k0"] == SMALL.lateral_stress_ratio
 
 
 def test_quiet_site_needs_zero_blasts():
