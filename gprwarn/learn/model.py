@@ -154,9 +154,10 @@ def operating_point(
     for key, score in (("warning", warn), ("critical", crit)):
         values = np.sort(score[passed & np.isfinite(score)])[::-1]
         t = float(values[allowed]) if allowed < values.size else -math.inf
-        point[key] = max(t, 0.0)
+        floor = 0.0
         if key == "critical":
-            point[key] = max(t, min(0.0, _detecting_threshold(crit, y, gates, detection)))
+            floor = min(floor, _detecting_threshold(crit, y, gates, detection))
+        point[key] = max(t, floor)
     point["detection_target"] = detection
     return point
 
@@ -167,7 +168,11 @@ def _detecting_threshold(
     gates: npt.NDArray[np.bool_] | None,
     detection: float,
 ) -> float:
-    """The highest critical threshold giving CRITICAL to ``detection`` of the imminent epochs."""
+    """The highest critical threshold giving CRITICAL to ``detection`` of the imminent epochs.
+
+    The lowest imminent score the gate lets through when no threshold reaches
+    that share; +inf when there is nothing to detect.
+    """
     imminent = y == labels.State.COLLAPSE_IMMINENT
     n = int(imminent.sum())
     if n == 0 or detection <= 0:

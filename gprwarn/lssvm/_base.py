@@ -212,8 +212,9 @@ def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
     """Leave-one-out residuals for every ``gamma`` of a grid, from one tridiagonal reduction.
 
     ``K = P T P'`` with ``P`` orthogonal and ``T`` tridiagonal (Householder,
-    LAPACK ``dsytrd``, ``P`` formed by ``dorgqr``: 8n^3/3 flops, about 0.6 of a
-    full ``eigh``, whose back-transformation of the eigenvectors is not needed).
+    LAPACK ``dsytrd``, ``P`` formed by ``dorgqr``: 8n^3/3 flops; a full
+    ``eigh`` goes on to the eigenvectors, which are not needed, and is 1.1-1.3
+    times slower at n = 1000, ``benchmarks/bench_lssvm.py`` Table 4).
     Then ``H = P (T + I/gamma) P'`` and every ``gamma`` costs O(n^2):
     ``T + I/gamma = L D L'`` (``dpttrf``, O(n)), ``H^-1 [1, Y] = P (T + I/gamma)^-1
     P'[1, Y]``, and ``diag(H^-1)_i = sum_k (L^-1 P')_ki^2 / D_k``, one forward
