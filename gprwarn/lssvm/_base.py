@@ -98,6 +98,18 @@ def kernel_matrix(
     raise ValueError(f"kernel must be one of {KERNELS} or a callable, got {kernel!r}")
 
 
+def jitter_ladder(n: int, diagonal: FloatArray) -> tuple[float, ...]:
+    """The jitters tried in turn: ``10^k n eps mean(|diagonal|)``, k = 0 ... 8.
+
+    ``diagonal`` is that of the matrix to factorise (``K + I/gamma``, or the
+    tridiagonal ``T`` of ``K``, whose trace is the same as ``K``'s); a zero
+    diagonal counts as scale 1.
+    """
+    scale = float(np.mean(np.abs(diagonal)))
+    base = n * np.finfo(np.float64).eps * (scale if scale > 0 else 1.0)
+    return tuple(base * 10.0**k for k in range(_JITTER_STEPS))
+
+
 def cholesky_jittered(
     H: FloatArray, *, what: str = "K + I/gamma"
 ) -> tuple[tuple[FloatArray, bool], float]:
@@ -132,10 +144,9 @@ def cholesky_jittered(
         return scipy.linalg.cho_factor(H, lower=True, check_finite=False), 0.0
     except np.linalg.LinAlgError:
         pass
-    scale = float(np.mean(np.abs(np.diag(H))))
-    base = n * np.finfo(np.float64).eps * (scale if scale > 0 else 1.0)
-    for k in range(_JITTER_STEPS):
-        jitter = base * 10.0**k
+    ladder = jitter_ladder(n, np.diag(H))
+    base = ladder[0]
+    for jitter in ladder:
         try:
             factor = scipy.linalg.cho_factor(H + jitter * np.eye(n), lower=True)
         except np.linalg.LinAlgError:
@@ -258,10 +269,9 @@ def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
     pivots = np.empty((g_count, n))
     lower = np.empty((g_count, max(n - 1, 0)))
     Z = np.empty((n, g_count, m + 1))
-    scale = max(float(np.mean(np.abs(diag))), np.finfo(np.float64).tiny)
-    base = n * np.finfo(np.float64).eps * scale
+    ladder = (0.0, *jitter_ladder(n, diag))
     for g, gamma in enumerate(gammas):
-        for jitter in (0.0, *(base * 10.0**k for k in range(_JITTER_STEPS))):
+        for jitter in ladder:
             d, e, info = _ldl_tridiagonal(diag + (1.0 / gamma + jitter), off)
             if info == 0:
                 break
