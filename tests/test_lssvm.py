@@ -20,7 +20,7 @@ from gprwarn.lssvm import (
     LSSVMRegressor,
     LSSVMRegressorCV,
 )
-from gprwarn.lssvm._base import loo_path
+from gprwarn.lssvm._base import kernel_matrix, loo_path, rbf_from_squared_distances
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -146,7 +146,9 @@ def test_closed_form_loo_equals_refits(data, kernel, gamma):
     X, y = data
     Xs = standardized(X)[:35]
     y = y[:35]
-    model = LSSVMRegressor(gamma=gamma, kernel=kernel, sigma=1.3, standardize=False).fit(Xs, y)
+    model = LSSVMRegressor(
+        gamma=gamma, kernel=kernel, sigma=1.3, standardize=False, compute_loo=True
+    ).fit(Xs, y)
     expected = brute_force_loo(Xs, y, gamma=gamma, kernel=kernel, sigma=1.3)
     assert relative(model.loo_residuals_, expected) < 1e-7
 
@@ -190,7 +192,9 @@ def test_fixed_size_loo_equals_refits_of_the_primal_on_fixed_features(data):
     X, y = data
     Xs = standardized(X)[:40]
     y = y[:40]
-    model = LSSVMRegressor(gamma=30.0, n_components=12, random_state=0, standardize=False)
+    model = LSSVMRegressor(
+        gamma=30.0, n_components=12, random_state=0, standardize=False, compute_loo=True
+    )
     model.fit(Xs, y)
     # the model is linear in the landmark kernel features: refit that primal ridge by hand
     Z = rbf_kernel(Xs, model.X_fit_, gamma=0.5 / model.sigma_**2)
@@ -213,7 +217,8 @@ def test_fixed_size_loo_equals_refits_of_the_primal_on_fixed_features(data):
 def test_skipping_loo_leaves_the_model_unchanged(data):
     X, y = data
     for n_components in (None, 20):
-        full = LSSVMRegressor(n_components=n_components, random_state=0).fit(X, y)
+        full = LSSVMRegressor(n_components=n_components, random_state=0, compute_loo=True)
+        full.fit(X, y)
         lean = LSSVMRegressor(n_components=n_components, random_state=0, compute_loo=False)
         lean.fit(X, y)
         assert not hasattr(lean, "loo_residuals_")
@@ -240,6 +245,68 @@ def test_regressor_cv_picks_the_brute_force_loo_optimum(data):
     assert (cv.gamma_, cv.sigma_) == (gammas[g], sigmas[w])
     refit = LSSVMRegressor(gamma=gammas[g], sigma=sigmas[w], standardize=False).fit(Xs, y)
     np.testing.assert_allclose(cv.predict(Xs), refit.predict(Xs), rtol=1e-12, atol=1e-12)
+
+
+def test_regressor_cv_keeps_the_chosen_points_loo_residuals(data):
+    X, y = data
+    Y = np.column_stack([y, np.sin(y)])
+    for target in (y, Y):
+        cv = LSSVMRegressorCV(gammas=(0.1, 10.0, 1e3), sigmas=(0.7, 2.0)).fit(X, target)
+        refit = LSSVMRegressor(gamma=cv.gamma_, sigma=cv.sigma_, compute_loo=True).fit(X, target)
+        assert cv.loo_residuals_.shape == refit.loo_residuals_.shape
+        assert relative(cv.loo_residuals_, refit.loo_residuals_) < 1e-9
+        np.testing.assert_array_equal(cv.dual_coef_, refit.dual_coef_)
+
+
+def test_widths_sharing_distances_get_the_kernels_of_kernel_matrix(data):
+    X, _ = data
+    from sklearn.metrics.pairwise import euclidean_distances
+
+    D = euclidean_distances(X, squared=True)
+    for sigma in (0.05, 1.0, 30.0):
+        expected = kernel_matrix(X, X, "rbf", sigma=sigma)
+        np.testing.assert_array_equal(rbf_from_squared_distances(D.copy(), sigma), expected)
+
+
+@pytest.mark.parametrize("estimator", [LSSVMRegressor, LSSVMClassifier])
+def test_fixed_size_selection_scores_equal_the_fixed_size_fits(data, estimator):
+    X, y = data
+    target = y if estimator is LSSVMRegressor else (y > np.median(y)).astype(int)
+    gammas, sigmas = (0.1, 10.0, 1e4), (0.8, 2.5)
+    selector = LSSVMRegressorCV if estimator is LSSVMRegressor else LSSVMClassifierCV
+    cv = selector(gammas=gammas, sigmas=sigmas, n_components=15, random_state=3)
+    cv.fit(X, target)
+    expected = np.empty((len(sigmas), len(gammas)))
+    for w, sigma in enumerate(sigmas):
+        for g, gamma in enumerate(gammas):
+            fit = estimator(
+                gamma=gamma, sigma=sigma, n_components=15, random_state=3, compute_loo=True
+            ).fit(X, target)
+            if estimator is LSSVMRegressor:
+                expected[w, g] = np.mean(fit.loo_residuals_**2)
+            else:  # the leave-one-out decision is the coded target minus the residual
+                coded = np.where(target == fit.classes_[1], 1.0, -1.0)
+                expected[w, g] = np.mean(((coded - fit.loo_residuals_) > 0) != (coded > 0))
+    np.testing.assert_allclose(cv.loo_scores_, expected, rtol=1e-7, atol=1e-12)
+    chosen = estimator(
+        gamma=cv.gamma_, sigma=cv.sigma_, n_components=15, random_state=3, compute_loo=True
+    ).fit(X, target)
+    np.testing.assert_array_equal(cv.predict(X), chosen.predict(X))
+    assert relative(cv.loo_residuals_, chosen.loo_residuals_) < 1e-7
+
+
+def test_fixed_size_selection_is_finite_on_duplicates_and_extreme_grids(data):
+    X, y = data
+    X2, y2 = np.vstack([X, X[:10]]), np.r_[y, y[:10]]
+    cv = LSSVMRegressorCV(
+        gammas=(1e-6, 1.0, 1e12), sigmas=(1e-3, 1.0, 1e3), n_components=20, random_state=0
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", JitterWarning)
+        cv.fit(X2, y2)
+    assert not np.any(np.isnan(cv.loo_scores_))
+    assert np.isfinite(cv.best_score_)
+    assert np.all(np.isfinite(cv.predict(X)))
 
 
 def test_classifier_cv_error_rates_equal_refits(data):
@@ -318,7 +385,7 @@ def test_single_sample():
 
 def test_constant_targets(data):
     X, _ = data
-    model = LSSVMRegressor(gamma=1e6).fit(X, np.full(len(X), -4.25))
+    model = LSSVMRegressor(gamma=1e6, compute_loo=True).fit(X, np.full(len(X), -4.25))
     np.testing.assert_array_equal(model.dual_coef_, 0.0)
     np.testing.assert_allclose(model.predict(X[:5] * 3), -4.25, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(model.loo_residuals_, 0.0)
@@ -329,7 +396,7 @@ def test_gamma_range_finite_and_limits(data, gamma):
     X, y = data
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", JitterWarning)
-        model = LSSVMRegressor(gamma=gamma, sigma=1.0).fit(X, y)
+        model = LSSVMRegressor(gamma=gamma, sigma=1.0, compute_loo=True).fit(X, y)
     fitted = model.predict(X)
     assert np.all(np.isfinite(fitted)) and np.all(np.isfinite(model.loo_residuals_))
     if gamma <= 1e-6:
@@ -345,7 +412,7 @@ def test_kernel_width_range_finite_and_limits(data, sigma):
     X, y = data
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", JitterWarning)
-        model = LSSVMRegressor(gamma=10.0, sigma=sigma).fit(X, y)
+        model = LSSVMRegressor(gamma=10.0, sigma=sigma, compute_loo=True).fit(X, y)
     X_new = X + 0.37
     pred = model.predict(X_new)
     assert np.all(np.isfinite(pred)) and np.all(np.isfinite(model.loo_residuals_))
@@ -463,8 +530,8 @@ def test_predictions_do_not_depend_on_sample_order(seed):
     X = rng.normal(size=(20, 3))
     y = rng.normal(size=20)
     perm = rng.permutation(20)
-    a = LSSVMRegressor().fit(X, y)
-    b = LSSVMRegressor().fit(X[perm], y[perm])
+    a = LSSVMRegressor(compute_loo=True).fit(X, y)
+    b = LSSVMRegressor(compute_loo=True).fit(X[perm], y[perm])
     np.testing.assert_allclose(a.predict(X), b.predict(X), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(a.loo_residuals_[perm], b.loo_residuals_, rtol=1e-8, atol=1e-12)
 
@@ -482,7 +549,9 @@ def test_predictions_do_not_depend_on_sample_order(seed):
         LSSVMClassifier(kernel="poly"),
         LSSVMRegressor(n_components=30, random_state=0),
         LSSVMClassifier(n_components=30, random_state=0),
-        LSSVMRegressor(compute_loo=False),
+        LSSVMRegressor(compute_loo=True),
+        LSSVMRegressorCV(n_components=30, random_state=0),
+        LSSVMClassifierCV(n_components=30, random_state=0),
     ]
 )
 def test_sklearn_estimator_contract(estimator, check):

@@ -38,14 +38,15 @@ X_NEW = rng.normal(size=(25, 3)) + 1e6
 def fitted_models() -> list:
     labels3 = np.array(["calm", "watch", "alarm"])[np.digitize(Y[:, 1], [-0.5, 0.5])]
     return [
-        LSSVMRegressor(gamma=30.0).fit(X, Y[:, 0]),
+        LSSVMRegressor(gamma=30.0, compute_loo=True).fit(X, Y[:, 0]),
         LSSVMRegressor(kernel="poly", degree=2).fit(X, Y),
-        LSSVMRegressor(n_components=15, random_state=4).fit(X, Y[:, 0]),
+        LSSVMRegressor(n_components=15, random_state=4, compute_loo=True).fit(X, Y[:, 0]),
         LSSVMRegressor(compute_loo=False).fit(X, Y),
-        LSSVMClassifier().fit(X, Y[:, 0] > 0),
+        LSSVMClassifier(compute_loo=True).fit(X, Y[:, 0] > 0),
         LSSVMClassifier(kernel="linear").fit(X, labels3),
         LSSVMClassifier().fit(X, (Y[:, 1] > 0).astype(int) + 3),
         LSSVMRegressorCV(gammas=(1.0, 100.0), sigmas=(1.0, 2.0)).fit(X, Y),
+        LSSVMRegressorCV(gammas=(1.0, 100.0), n_components=12, random_state=0).fit(X, Y[:, 0]),
         LSSVMClassifierCV(gammas=(1.0, 100.0)).fit(X, labels3),
     ]
 

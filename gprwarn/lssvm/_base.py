@@ -98,6 +98,17 @@ def kernel_matrix(
     raise ValueError(f"kernel must be one of {KERNELS} or a callable, got {kernel!r}")
 
 
+def rbf_from_squared_distances(D: FloatArray, sigma: float) -> FloatArray:
+    """The RBF kernel of width ``sigma`` from squared distances ``D``, overwriting ``D``.
+
+    The same operations as :func:`sklearn.metrics.pairwise.rbf_kernel` after
+    its distances, so a grid of widths computes the distances once and gets
+    the kernels :func:`kernel_matrix` would give.
+    """
+    D *= -0.5 / sigma**2
+    return np.exp(D, out=D)
+
+
 def jitter_ladder(n: int, diagonal: FloatArray) -> tuple[float, ...]:
     """The jitters tried in turn: ``10^k n eps mean(|diagonal|)``, k = 0 ... 8.
 
@@ -219,7 +230,9 @@ def _ldl_tridiagonal(diag: FloatArray, off: FloatArray) -> tuple[FloatArray, Flo
     return scipy.linalg.lapack.dpttrf(diag, off)
 
 
-def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
+def loo_path(
+    K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike, *, overwrite_k: bool = False
+) -> FloatArray:
     """Leave-one-out residuals for every ``gamma`` of a grid, from one tridiagonal reduction.
 
     ``K = P T P'`` with ``P`` orthogonal and ``T`` tridiagonal (Householder,
@@ -246,6 +259,9 @@ def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
         Targets, shape ``(n, m)``.
     gammas
         Regularisation values, shape ``(g,)``.
+    overwrite_k
+        Let the reduction overwrite ``K`` (saves a copy of n^2 floats when the
+        caller does not need ``K`` again).
 
     Returns
     -------
@@ -260,7 +276,10 @@ def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
     P[0, 0] = 1.0
     if n > 1:
         work = int(lapack.dsytrd_lwork(n, lower=1)[0])
-        c, diag, off, tau, _ = lapack.dsytrd(K, lower=1, lwork=max(work, 1))
+        # K is symmetric, so its transpose (Fortran order) is K itself and can be reduced in place.
+        c, diag, off, tau, _ = lapack.dsytrd(
+            K.T, lower=1, lwork=max(work, 1), overwrite_a=overwrite_k
+        )
         P[1:, 1:] = lapack.dorgqr(c[1:, :-1], tau, lwork=max(64 * n, 1))[0]
     else:
         diag, off = K[0].astype(np.float64), np.zeros(0)
@@ -302,6 +321,84 @@ def loo_path(K: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
     return alpha / a_inv_diag[:, :, None]
 
 
+def loo_path_fixed_size(Z: FloatArray, Y: FloatArray, gammas: npt.ArrayLike) -> FloatArray:
+    """Leave-one-out residuals of the fixed-size LS-SVM for every ``gamma``, from one ``eigh``.
+
+    The fixed-size model is the ridge on the features ``Z`` (n, m) with an
+    unpenalised bias; with the features held fixed its leave-one-out residual
+    is ``e_i / (1 - h_i)``, ``e`` the training residual and ``h = 1/n +
+    diag(Zc (Zc'Zc + I/gamma)^-1 Zc')`` the leverage (as in
+    :meth:`LSSVMBase._fit_nystroem`). With ``Zc'Zc = V S V'`` and ``U = Zc V``,
+    ``h = 1/n + (U o U) / (s + 1/gamma)`` and the fitted values are ``U (U'Yc)
+    / (s + 1/gamma)``: one m x m eigendecomposition and O(n m) per ``gamma``
+    instead of O(n m^2).
+
+    Parameters
+    ----------
+    Z
+        Features, shape ``(n, m)``.
+    Y
+        Targets, shape ``(n, p)``.
+    gammas
+        Regularisation values, shape ``(g,)``.
+
+    Returns
+    -------
+    ndarray of shape (g, n, p)
+    """
+    if not np.all(np.isfinite(Z)):
+        raise ValueError("Nystroem features have non-finite entries: check the kernel parameters")
+    gammas = np.atleast_1d(np.asarray(gammas, dtype=np.float64))
+    n = Z.shape[0]
+    Zc = Z - Z.mean(axis=0)
+    Yc = Y - Y.mean(axis=0)
+    s, V = scipy.linalg.eigh(Zc.T @ Zc)
+    s = np.maximum(s, 0.0)  # Zc'Zc is semi-definite; rounding can make s slightly negative
+    U = Zc @ V
+    shrink = 1.0 / (s[None, :] + 1.0 / gammas[:, None])  # (g, m)
+    leverage = 1.0 / n + (U**2) @ shrink.T  # (n, g)
+    coef = shrink[:, :, None] * (U.T @ Yc)[None]  # (g, m, p)
+    fitted = np.einsum("nk,gkp->gnp", U, coef)
+    return (Yc[None] - fitted) / (1.0 - leverage.T)[:, :, None]
+
+
+def nystroem_map(
+    Xs: FloatArray,
+    kernel: str | Callable[..., Any],
+    *,
+    sigma: float,
+    degree: int,
+    coef0: float,
+    kernel_params: dict[str, Any] | None,
+    n_components: int,
+    random_state: int | None,
+) -> Any:
+    """A :class:`sklearn.kernel_approximation.Nystroem` map fitted on ``Xs``, our kernel's way.
+
+    The kernel parameters are translated as :func:`kernel_matrix` defines them
+    (RBF width ``sigma``, ``poly`` scaled by ``1/d``). The landmarks depend on
+    ``random_state`` and ``n`` only, not on the kernel, so every width of a
+    grid gets the same ones.
+    """
+    from sklearn.kernel_approximation import Nystroem
+
+    d = Xs.shape[1]
+    if callable(kernel):
+        params: dict[str, Any] = dict(kernel_params or {})
+    elif kernel == "rbf":
+        params = {"gamma": 0.5 / sigma**2}
+    elif kernel == "poly":
+        params = {"gamma": 1.0 / d, "degree": degree, "coef0": coef0}
+    else:
+        params = {}
+    return Nystroem(
+        kernel=kernel,
+        n_components=n_components,
+        random_state=random_state,
+        **({"kernel_params": params} if callable(kernel) else params),
+    ).fit(Xs)
+
+
 # ---------------------------------------------------------------- estimator core
 
 
@@ -339,7 +436,7 @@ class LSSVMBase:
         standardize: bool = True,
         n_components: int | None = None,
         random_state: int | None = None,
-        compute_loo: bool = True,
+        compute_loo: bool = False,
     ) -> None:
         self.gamma = gamma
         self.kernel = kernel
@@ -417,23 +514,17 @@ class LSSVMBase:
         and ``b = mean(Y) - mean(Z) w``; since ``Z = K(X, landmarks) N'``, the model
         is again ``K(x, landmarks) (N'w) + b``, the exact model's form.
         """
-        from sklearn.kernel_approximation import Nystroem
-
-        n, d = Xs.shape
-        if callable(self.kernel):
-            params: dict[str, Any] = dict(self.kernel_params or {})
-        elif self.kernel == "rbf":
-            params = {"gamma": 0.5 / self.sigma_**2}
-        elif self.kernel == "poly":
-            params = {"gamma": 1.0 / d, "degree": self.degree, "coef0": self.coef0}
-        else:
-            params = {}
-        nys = Nystroem(
-            kernel=self.kernel,
+        n = Xs.shape[0]
+        nys = nystroem_map(
+            Xs,
+            self.kernel,
+            sigma=self.sigma_,
+            degree=self.degree,
+            coef0=self.coef0,
+            kernel_params=self.kernel_params,
             n_components=int(self.n_components),
             random_state=self.random_state,
-            **({"kernel_params": params} if callable(self.kernel) else params),
-        ).fit(Xs)
+        )
         Z = nys.transform(Xs)
         z_mean = Z.mean(axis=0)
         y_mean = Y.mean(axis=0)

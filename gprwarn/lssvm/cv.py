@@ -2,9 +2,11 @@
 
 For each kernel width the kernel matrix is built and reduced to tridiagonal form once
 (:func:`gprwarn.lssvm._base.loo_path`); every ``gamma`` of the grid then costs
-O(n^2), and no model is refitted until the chosen one. The selection is exact
-leave-one-out (not k-fold), on the exact LS-SVM; the fixed-size option is not
-searched.
+O(n^2), and no model is refitted until the chosen one, whose leave-one-out
+residuals are those of the path. The selection is exact leave-one-out (not
+k-fold), on the exact LS-SVM. With ``n_components`` the fixed-size LS-SVM is
+searched instead: per width one Nystroem map and one m x m eigendecomposition
+(:func:`gprwarn.lssvm._base.loo_path_fixed_size`), then O(n m) per ``gamma``.
 """
 
 from __future__ import annotations
@@ -14,10 +16,19 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from sklearn.metrics.pairwise import euclidean_distances
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import validate_data
 
-from gprwarn.lssvm._base import default_sigma, kernel_matrix, loo_path, standardization
+from gprwarn.lssvm._base import (
+    default_sigma,
+    kernel_matrix,
+    loo_path,
+    loo_path_fixed_size,
+    nystroem_map,
+    rbf_from_squared_distances,
+    standardization,
+)
 from gprwarn.lssvm.classifier import LSSVMClassifier, code_targets
 from gprwarn.lssvm.regressor import LSSVMRegressor
 
@@ -41,6 +52,8 @@ class _SelectorMixin:
         coef0: float = 1.0,
         kernel_params: dict[str, Any] | None = None,
         standardize: bool = True,
+        n_components: int | None = None,
+        random_state: int | None = None,
     ) -> None:
         self.gammas = gammas
         self.sigmas = sigmas
@@ -49,6 +62,8 @@ class _SelectorMixin:
         self.coef0 = coef0
         self.kernel_params = kernel_params
         self.standardize = standardize
+        self.n_components = n_components
+        self.random_state = random_state
 
     def _grid(self, n_features: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         gammas = np.asarray(self.gammas, dtype=np.float64).ravel()
@@ -72,25 +87,70 @@ class _SelectorMixin:
         self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64]
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Leave-one-out residuals, shape ``(n_sigmas, n_gammas, n, m)``, and the grid."""
+        self._check_fixed_size()
         gammas, sigmas = self._grid(X.shape[1])
         mean, scale = standardization(X, self.standardize)
-        Xs = (X - mean) / scale
+        Xs = np.ascontiguousarray((X - mean) / scale)
+        fixed_size = self.n_components is not None and self.n_components < len(X)
+        # The widths share the squared distances of an RBF kernel.
+        distances = (
+            euclidean_distances(Xs, squared=True)
+            if self.kernel == "rbf" and not fixed_size and len(sigmas) > 1
+            else None
+        )
         out = np.empty((len(sigmas), len(gammas), *Y.shape))
         for w, sigma in enumerate(sigmas):
-            K = kernel_matrix(
-                Xs,
-                Xs,
-                self.kernel,
-                sigma=sigma,
-                degree=self.degree,
-                coef0=self.coef0,
-                kernel_params=self.kernel_params,
-            )
-            out[w] = loo_path(K, Y, gammas)
+            if fixed_size:
+                nys = nystroem_map(
+                    Xs,
+                    self.kernel,
+                    sigma=sigma,
+                    degree=self.degree,
+                    coef0=self.coef0,
+                    kernel_params=self.kernel_params,
+                    n_components=int(self.n_components),
+                    random_state=self.random_state,
+                )
+                out[w] = loo_path_fixed_size(nys.transform(Xs), Y, gammas)
+                continue
+            if distances is not None:
+                last = w == len(sigmas) - 1
+                K = rbf_from_squared_distances(distances if last else distances.copy(), sigma)
+            else:
+                K = kernel_matrix(
+                    Xs,
+                    Xs,
+                    self.kernel,
+                    sigma=sigma,
+                    degree=self.degree,
+                    coef0=self.coef0,
+                    kernel_params=self.kernel_params,
+                )
+            out[w] = loo_path(K, Y, gammas, overwrite_k=True)
         return out, gammas, sigmas
 
-    def _refit(self, estimator: type, X: Any, y: Any, gamma: float, sigma: float) -> None:
-        """Fit ``estimator`` at the chosen point and take its fitted attributes."""
+    def _check_fixed_size(self) -> None:
+        if self.n_components is not None and (
+            not isinstance(self.n_components, int | np.integer) or self.n_components < 1
+        ):
+            raise ValueError(
+                f"n_components must be a positive int or None, got {self.n_components!r}"
+            )
+
+    def _refit(
+        self,
+        estimator: type,
+        X: Any,
+        y: Any,
+        gamma: float,
+        sigma: float,
+        loo_residuals: npt.NDArray[np.float64],
+    ) -> None:
+        """Fit ``estimator`` at the chosen point and take its fitted attributes.
+
+        The leave-one-out residuals are the path's (``loo_residuals``, in the
+        estimator's units and shape), so the refit skips its own.
+        """
         final = estimator(
             gamma=float(gamma),
             sigma=float(sigma),
@@ -99,12 +159,16 @@ class _SelectorMixin:
             coef0=self.coef0,
             kernel_params=self.kernel_params,
             standardize=self.standardize,
+            n_components=self.n_components,
+            random_state=self.random_state,
+            compute_loo=False,
         )
         final.fit(X, y)
         for name, value in vars(final).items():
             if name.endswith("_") and name not in ("n_features_in_", "feature_names_in_"):
                 setattr(self, name, value)
         self.gamma_ = float(gamma)
+        self.loo_residuals_ = loo_residuals
 
 
 class LSSVMRegressorCV(_SelectorMixin, LSSVMRegressor):
@@ -123,6 +187,13 @@ class LSSVMRegressorCV(_SelectorMixin, LSSVMRegressor):
         ``sqrt(n_features) * (0.25, 0.5, 1, 2, 4)``. Ignored for other kernels.
     kernel, degree, coef0, kernel_params, standardize
         As for :class:`~gprwarn.lssvm.LSSVMRegressor`.
+    n_components : int or None, default=None
+        None: search the exact LS-SVM. An int ``m < n_samples``: search the
+        fixed-size LS-SVM on ``m`` Nystroem landmarks (the same landmarks for
+        every width), scored by the leave-one-out residuals of its primal
+        problem with the landmarks held fixed.
+    random_state : int or None, default=None
+        Seed of the Nystroem landmark choice.
 
     Attributes
     ----------
@@ -132,8 +203,10 @@ class LSSVMRegressorCV(_SelectorMixin, LSSVMRegressor):
         Mean squared leave-one-out residual of every grid point (target units).
     best_score_ : float
         The smallest of them.
-    dual_coef_, intercept_, X_fit_, x_mean_, x_scale_, loo_residuals_, jitter_
-        Those of the refitted model.
+    loo_residuals_ : ndarray of shape (n_samples,) or (n_samples, n_outputs)
+        The chosen point's leave-one-out residuals (from the path, not recomputed).
+    dual_coef_, intercept_, X_fit_, x_mean_, x_scale_, jitter_
+        Those of the model refitted at the chosen point.
     """
 
     def fit(self, X: npt.ArrayLike, y: npt.ArrayLike) -> LSSVMRegressorCV:
@@ -147,7 +220,8 @@ class LSSVMRegressorCV(_SelectorMixin, LSSVMRegressor):
         w, g = np.unravel_index(np.argmin(scores), scores.shape)
         self.loo_scores_ = np.mean((residuals * y_scale) ** 2, axis=(2, 3))
         self.best_score_ = float(self.loo_scores_[w, g])
-        self._refit(LSSVMRegressor, X, y, gammas[g], sigmas[w])
+        loo = residuals[w, g] * y_scale
+        self._refit(LSSVMRegressor, X, y, gammas[g], sigmas[w], loo[:, 0] if y.ndim == 1 else loo)
         return self
 
 
@@ -161,7 +235,7 @@ class LSSVMClassifierCV(_SelectorMixin, LSSVMClassifier):
 
     Parameters
     ----------
-    gammas, sigmas, kernel, degree, coef0, kernel_params, standardize
+    gammas, sigmas, kernel, degree, coef0, kernel_params, standardize, n_components, random_state
         As for :class:`LSSVMRegressorCV`.
 
     Attributes
@@ -170,8 +244,10 @@ class LSSVMClassifierCV(_SelectorMixin, LSSVMClassifier):
     loo_scores_ : ndarray of shape (n_sigmas, n_gammas)
         Leave-one-out error rate of every grid point.
     best_score_ : float
-    classes_, dual_coef_, intercept_, X_fit_, x_mean_, x_scale_, loo_residuals_, jitter_
-        Those of the refitted model.
+    loo_residuals_ : ndarray of shape (n_samples,) or (n_samples, n_classes)
+        The chosen point's leave-one-out residuals of the +-1 coded targets (from the path).
+    classes_, dual_coef_, intercept_, X_fit_, x_mean_, x_scale_, jitter_
+        Those of the model refitted at the chosen point.
     """
 
     def fit(self, X: npt.ArrayLike, y: npt.ArrayLike) -> LSSVMClassifierCV:
@@ -197,5 +273,8 @@ class LSSVMClassifierCV(_SelectorMixin, LSSVMClassifier):
         w, g = np.unravel_index(order[0], error.shape)
         self.loo_scores_ = error
         self.best_score_ = float(error[w, g])
-        self._refit(LSSVMClassifier, X, y, gammas[g], sigmas[w])
+        loo = residuals[w, g]
+        self._refit(
+            LSSVMClassifier, X, y, gammas[g], sigmas[w], loo[:, 0] if len(classes) == 2 else loo
+        )
         return self

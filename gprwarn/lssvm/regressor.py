@@ -50,10 +50,11 @@ class LSSVMRegressor(RegressorMixin, LSSVMBase, BaseEstimator):
         O(n^3). ``m >= n_samples`` falls back to the exact solution.
     random_state : int or None, default=None
         Seed of the Nystroem landmark choice.
-    compute_loo : bool, default=True
-        Compute ``loo_residuals_``. It costs another n^3/3 flops (the inverse
-        of the triangular factor), about as much as the fit itself: switch it
-        off when only the model is wanted.
+    compute_loo : bool, default=False
+        Also compute ``loo_residuals_``. For the exact model that costs another
+        n^3/3 flops (the inverse of the triangular factor), about as much as the
+        fit itself, so it is asked for, as ``RidgeCV``'s ``store_cv_results``
+        is; :class:`~gprwarn.lssvm.LSSVMRegressorCV` always sets them.
 
     Attributes
     ----------
