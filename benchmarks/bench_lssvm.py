@@ -16,8 +16,8 @@ so it gets centred targets. Times are the best of 5 rounds (n <= 1000), 3
 (n = 5000) or 1 (n = 20000), each round timing every model once.
 
 Table 1: fit and predict time, test RMSE, and the time ratios to KernelRidge.
-``lssvm`` computes the closed-form leave-one-out residuals as part of its fit,
-``lssvm-noloo`` does not (``compute_loo=False``), the model is the same.
+``lssvm`` is the default fit; ``lssvm+loo`` also computes the closed-form
+leave-one-out residuals (``compute_loo=True``), the model is the same.
 ``fixed-m`` is the fixed-size LS-SVM on m Nystroem landmarks (m = 500, 2000); ``vs exact`` is
 the relative RMS distance of its test predictions to the exact LS-SVM's
 (not available at n = 20000, where the exact fit is not run).
@@ -29,7 +29,7 @@ same single thread and far steadier figures.
 
 Tables 2 and 3: hyperparameter search over the same (gamma, sigma) grid: the
 closed-form leave-one-out selector ``LSSVMRegressorCV`` against
-``GridSearchCV(LSSVMRegressor(compute_loo=False), cv=5)``, time (best of the
+``GridSearchCV(LSSVMRegressor(), cv=5)``, time (best of the
 same number of rounds for both), chosen hyperparameters and test RMSE of the
 chosen model. Table 4: what the selectors spend per width, ``loo_path``
 (tridiagonal reduction) against the same path through a full ``eigh`` (the
@@ -38,7 +38,22 @@ are. Table 2 searches the selector's default grid (what
 ``LSSVMRegressorCV()`` searches: 17 gammas x 5 widths), Table 3 a smaller one
 (11 x 5): the selector's cost is one reduction of K per width, the grid
 search's 5 factorisations per grid point, so the ratio grows with the number
-of gammas per width.
+of gammas per width. Table 6 measures that growth at n = 1000 (5 to 33 gammas
+over the same 1e-2..1e6, the default widths).
+
+``cap`` (exact rows) is the GridSearchCV time over the time of the
+tridiagonal reduction alone (``dsytrd`` + ``dorgqr``), once per width: the
+ratio an exact LOO selector built on it could reach if everything after the
+reduction were free.
+
+Table 5: the same search for the fixed-size LS-SVM (m Nystroem landmarks, the
+first ``--landmarks`` value) at n = 5000 (and 20000 without ``--quick``),
+where the exact model is out of reach of either selector: ``LSSVMRegressorCV(
+n_components=m)`` scores every grid point by the exact leave-one-out of the
+fixed-size model's primal problem (landmarks held fixed), GridSearchCV
+refits ``LSSVMRegressor(n_components=m)`` on each fold (landmarks drawn from
+the fold). The two criteria differ in that one respect; the chosen models'
+test RMSE shows what it costs.
 """
 
 from __future__ import annotations
@@ -108,8 +123,8 @@ def fit_table(sizes: list[int], landmarks: list[int]) -> None:
                 ("KernelRidge", KernelRidge(alpha=1 / GAMMA, kernel="rbf", gamma=rbf), True),
                 ("lssvm", LSSVMRegressor(gamma=GAMMA, sigma=SIGMA, standardize=False), False),
                 (
-                    "lssvm-noloo",
-                    LSSVMRegressor(gamma=GAMMA, sigma=SIGMA, standardize=False, compute_loo=False),
+                    "lssvm+loo",
+                    LSSVMRegressor(gamma=GAMMA, sigma=SIGMA, standardize=False, compute_loo=True),
                     False,
                 ),
             ]
@@ -153,24 +168,26 @@ def fit_table(sizes: list[int], landmarks: list[int]) -> None:
     print()
 
 
-def search_table(title: str, sizes: list[int], gammas, sigmas) -> None:
+def search_table(
+    title: str, sizes: list[int], gammas, sigmas, fixed_size: int | None = None
+) -> None:
     grid = f"{len(gammas)} gammas {min(gammas):.0e}..{max(gammas):.0e} x {len(sigmas)} sigmas"
-    print(f"{title}: hyperparameter search over {grid}; {load()}")
+    model = f"fixed-size, m = {fixed_size}" if fixed_size else "exact"
+    print(f"{title}: hyperparameter search over {grid}, {model} LS-SVM; {load()}")
     print(
         f"{'n':>6} {'selector':<22} {'time s':>9} {'ratio':>7} {'gamma':>9} {'sigma':>6}"
-        f" {'test RMSE':>10}"
+        f" {'test RMSE':>10} {'cap':>5}"
     )
+    kwargs = {"standardize": False, "n_components": fixed_size, "random_state": 0}
     for n in sizes:
         X, y, Xt, yt = data(n, seed=1)
-        repeats = 3 if n <= 500 else 2  # the same for both selectors
+        repeats = 3 if n <= 500 else (2 if n <= 5000 else 1)  # the same for both selectors
         t_loo, cv = timed(
-            lambda X=X, y=y: LSSVMRegressorCV(gammas=gammas, sigmas=sigmas, standardize=False).fit(
-                X, y
-            ),
+            lambda X=X, y=y: LSSVMRegressorCV(gammas=gammas, sigmas=sigmas, **kwargs).fit(X, y),
             repeats,
         )
         search = GridSearchCV(
-            LSSVMRegressor(standardize=False, compute_loo=False),
+            LSSVMRegressor(**kwargs),
             {"gamma": list(gammas), "sigma": list(sigmas)},
             cv=5,
             scoring="neg_mean_squared_error",
@@ -181,12 +198,27 @@ def search_table(title: str, sizes: list[int], gammas, sigmas) -> None:
             ("LSSVMRegressorCV (LOO)", t_loo, cv.gamma_, cv.sigma_, cv.predict(Xt)),
             ("GridSearchCV 5-fold", t_grid, best["gamma"], best["sigma"], search.predict(Xt)),
         ]
+        cap = "-"
+        if not fixed_size:
+            K = kernel_matrix(
+                X, X, "rbf", sigma=sigmas[0], degree=3, coef0=1.0, kernel_params=None
+            )
+            t_reduce, _ = timed(lambda K=K: reduction(K), repeats)
+            cap = f"{t_grid / (len(sigmas) * t_reduce):.1f}"
         for name, t, g, s, pred in rows:
             print(
                 f"{n:>6} {name:<22} {t:9.3f} {t_grid / t:7.1f} {g:9.3g} {s:6.3g}"
-                f" {rmse(pred, yt):10.4f}"
+                f" {rmse(pred, yt):10.4f} {cap if name.startswith('LSSVM') else '':>5}"
             )
     print()
+
+
+def reduction(K: np.ndarray) -> None:
+    """What every exact LOO path pays per width, whatever follows: ``dsytrd`` + ``dorgqr``."""
+    lapack = scipy.linalg.lapack
+    n = len(K)
+    c, _, _, tau, _ = lapack.dsytrd(K, lower=1, lwork=int(lapack.dsytrd_lwork(n, lower=1)[0]))
+    lapack.dorgqr(c[1:, :-1], tau, lwork=64 * n)
 
 
 def eigh_loo_path(K: np.ndarray, Y: np.ndarray, gammas) -> np.ndarray:
@@ -226,6 +258,30 @@ def path_table(sizes: list[int]) -> None:
     print()
 
 
+def gamma_table(n: int, sigmas) -> None:
+    """The ratio against the number of gammas per width: the selector pays once per width."""
+    print(f"Table 6: search time against gammas per width, n = {n}, exact LS-SVM; {load()}")
+    print(f"{'gammas':>6} {'LOO s':>8} {'GridSearchCV s':>15} {'ratio':>7}")
+    X, y, _, _ = data(n, seed=1)
+    for count in (5, 9, 17, 33):
+        gammas = tuple(float(g) for g in np.logspace(-2, 6, count))
+        t_loo, _ = timed(
+            lambda g=gammas: LSSVMRegressorCV(gammas=g, sigmas=sigmas, standardize=False).fit(
+                X, y
+            ),
+            2,
+        )
+        search = GridSearchCV(
+            LSSVMRegressor(standardize=False),
+            {"gamma": list(gammas), "sigma": list(sigmas)},
+            cv=5,
+            scoring="neg_mean_squared_error",
+        )
+        t_grid, _ = timed(lambda s=search: s.fit(X, y), 2)
+        print(f"{count:>6} {t_loo:8.3f} {t_grid:15.3f} {t_grid / t_loo:7.1f}")
+    print()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="n <= 1000 only")
@@ -249,10 +305,16 @@ def main() -> None:
             fit_table([100, 1000], args.landmarks)
         else:
             fit_table([100, 1000, 5000, 20000], args.landmarks)
+        if not args.quick:
+            search_sizes.append(2000)
         default_sigmas = tuple(default_sigma(10) * f for f in DEFAULT_SIGMA_FACTORS)
         search_table("Table 2", search_sizes, DEFAULT_GAMMAS, default_sigmas)
         search_table("Table 3", search_sizes, SMALL_GAMMAS, SMALL_SIGMAS)
         path_table([100, 250, 500, 1000] if args.quick else [100, 250, 500, 1000, 2000])
+        fixed_sizes = [5000] if args.quick else [5000, 20000]
+        for m in args.landmarks[:1]:
+            search_table("Table 5", fixed_sizes, DEFAULT_GAMMAS, default_sigmas, fixed_size=m)
+        gamma_table(1000, default_sigmas)
 
 
 if __name__ == "__main__":
