@@ -413,6 +413,14 @@ def standardization(X: FloatArray, standardize: bool) -> tuple[FloatArray, Float
     return X.mean(axis=0), scale
 
 
+def check_n_components(n_components: Any) -> None:
+    """Refuse an ``n_components`` that is neither None (exact) nor a positive int (fixed-size)."""
+    if n_components is not None and (
+        not isinstance(n_components, int | np.integer) or n_components < 1
+    ):
+        raise ValueError(f"n_components must be a positive int or None, got {n_components!r}")
+
+
 def default_sigma(n_features: int) -> float:
     """RBF width for standardised inputs: their typical distance scale, sqrt(d)."""
     return float(np.sqrt(max(n_features, 1)))
@@ -460,12 +468,7 @@ class LSSVMBase:
             raise ValueError(f"kernel must be one of {KERNELS} or a callable, got {self.kernel!r}")
         if self.sigma is not None and not (np.isfinite(self.sigma) and self.sigma > 0):
             raise ValueError(f"sigma must be a finite number > 0 or None, got {self.sigma!r}")
-        if self.n_components is not None and (
-            not isinstance(self.n_components, int | np.integer) or self.n_components < 1
-        ):
-            raise ValueError(
-                f"n_components must be a positive int or None, got {self.n_components!r}"
-            )
+        check_n_components(self.n_components)
 
     def _kernel(self, X: FloatArray, Y: FloatArray) -> FloatArray:
         return kernel_matrix(

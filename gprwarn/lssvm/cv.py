@@ -21,6 +21,7 @@ from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import validate_data
 
 from gprwarn.lssvm._base import (
+    check_n_components,
     default_sigma,
     kernel_matrix,
     loo_path,
@@ -87,7 +88,7 @@ class _SelectorMixin:
         self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64]
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Leave-one-out residuals, shape ``(n_sigmas, n_gammas, n, m)``, and the grid."""
-        self._check_fixed_size()
+        check_n_components(self.n_components)
         gammas, sigmas = self._grid(X.shape[1])
         mean, scale = standardization(X, self.standardize)
         Xs = np.ascontiguousarray((X - mean) / scale)
@@ -100,16 +101,19 @@ class _SelectorMixin:
         )
         out = np.empty((len(sigmas), len(gammas), *Y.shape))
         for w, sigma in enumerate(sigmas):
+            options = {
+                "sigma": sigma,
+                "degree": self.degree,
+                "coef0": self.coef0,
+                "kernel_params": self.kernel_params,
+            }
             if fixed_size:
                 nys = nystroem_map(
                     Xs,
                     self.kernel,
-                    sigma=sigma,
-                    degree=self.degree,
-                    coef0=self.coef0,
-                    kernel_params=self.kernel_params,
                     n_components=int(self.n_components),
                     random_state=self.random_state,
+                    **options,
                 )
                 out[w] = loo_path_fixed_size(nys.transform(Xs), Y, gammas)
                 continue
@@ -117,25 +121,9 @@ class _SelectorMixin:
                 last = w == len(sigmas) - 1
                 K = rbf_from_squared_distances(distances if last else distances.copy(), sigma)
             else:
-                K = kernel_matrix(
-                    Xs,
-                    Xs,
-                    self.kernel,
-                    sigma=sigma,
-                    degree=self.degree,
-                    coef0=self.coef0,
-                    kernel_params=self.kernel_params,
-                )
+                K = kernel_matrix(Xs, Xs, self.kernel, **options)
             out[w] = loo_path(K, Y, gammas, overwrite_k=True)
         return out, gammas, sigmas
-
-    def _check_fixed_size(self) -> None:
-        if self.n_components is not None and (
-            not isinstance(self.n_components, int | np.integer) or self.n_components < 1
-        ):
-            raise ValueError(
-                f"n_components must be a positive int or None, got {self.n_components!r}"
-            )
 
     def _refit(
         self,
