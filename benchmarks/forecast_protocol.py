@@ -133,7 +133,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--synthetic", action="store_true")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic site")
     parser.add_argument(
-        "--selection", choices=("min", "one_se"), default="min", help="FeatureForecaster rule"
+        "--score", choices=("forward", "loo"), default="forward", help="FeatureForecaster score"
+    )
+    parser.add_argument(
+        "--selection", choices=("one_se", "min"), default="one_se", help="FeatureForecaster rule"
     )
     parser.add_argument(
         "--no-naive", action="store_true", help="LS-SVM candidates only (no persistence/drift)"
@@ -159,13 +162,14 @@ def main(argv: list[str] | None = None) -> int:
     history = history[: TRAIN + TEST]
     finite = np.all(np.isfinite(history), axis=0)
     truth = history[TRAIN:]
-    preds = run(history[:, finite], selection=args.selection, naive=not args.no_naive)
+    params = {"score": args.score, "selection": args.selection, "naive": not args.no_naive}
+    preds = run(history[:, finite], **params)
     errors = {k: np.full(history.shape[1], np.nan) for k in preds}
     for k, p in preds.items():
         errors[k][finite] = relative_error(p, truth[:, finite])
 
     print(f"source: {source}; train epochs 0-{TRAIN - 1}, predict {TRAIN}-{TRAIN + TEST - 1}")
-    print(f"FeatureForecaster(selection={args.selection!r}, naive={not args.no_naive})")
+    print("FeatureForecaster(" + ", ".join(f"{k}={v!r}" for k, v in params.items()) + ")")
     print("mean relative error over the 5 predicted epochs, percent (study bound in brackets)")
     cols = [
         "lssvm_5",

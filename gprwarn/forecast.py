@@ -19,21 +19,35 @@ drift, not a jump back to the training mean.
 
 Candidates, per feature: persistence (change 0) and drift (the mean change),
 which need no fit, and the LS-SVM with the RBF and with the linear kernel,
-each with and without the current level as an input, each over a grid of
-``(gamma, sigma)``. All are scored by their closed-form leave-one-out
-residuals of the next change (no refits, no look at the future); the default
-keeps the smallest mean squared residual, ``selection="one_se"`` the simplest
-candidate within one standard error of it. Persistence and drift are offered
-so that the forecaster never keeps a model that its own leave-one-out error
-finds worse than a naive one.
+each with and without the current level as an input, each with its
+``(gamma, sigma)`` chosen on a grid by closed-form leave-one-out.
+
+The candidates are scored as forecasts (``score="forward"``, the default):
+at each of the last ``window`` origins of the history, each candidate is
+refitted on the samples before the origin and predicts the origin's change,
+as it will have to predict the epochs after the history. Leave-one-out
+residuals (``score="loo"``) are cheaper but look both ways in time: a model
+that learnt a collapse's large changes explains the epochs around them well,
+then carries them on after the collapse has ended. On a development set of
+twelve simulated 20-blast sequences (not the reported samples;
+``benchmarks/forecast_selection.py``), choosing by leave-one-out gave the
+study protocol's 5-step forecasts 2.7 times the last value's mean relative
+error; the forward score over the last 5 origins with the one-standard-error
+rule gave 1.09 times, and less than the last value on smooth trends. The
+default ``selection="one_se"`` keeps the simplest candidate whose mean
+squared error is within one standard error of the smallest, ``"min"`` the
+smallest. Persistence and drift are offered so that the forecaster never
+keeps a model that its own score finds worse than a naive one. With fewer
+than two forward origins (fewer than ``lags + 6`` epochs) the leave-one-out
+score is used.
 
 A multi-step forecast is recursive: each predicted change is appended to the
 context and feeds the next step.
 
-Prediction intervals take the leave-one-out residuals of the chosen model as
-the one-step errors of a change, treat the errors of successive steps as
-independent, so that the level's error after ``h`` steps has standard
-deviation ``s sqrt(h)`` with ``s`` the leave-one-out RMSE, and return
+Prediction intervals take the scoring errors of the chosen candidate
+(forward or leave-one-out) as the one-step errors of a change, treat the
+errors of successive steps as independent, so that the level's error after
+``h`` steps has standard deviation ``s sqrt(h)`` with ``s`` their RMSE, and return
 ``prediction +- z s sqrt(h)`` with ``z`` the normal quantile of ``coverage``.
 With a dozen training samples this is an approximation, not a guarantee.
 """
@@ -71,6 +85,36 @@ def _inputs(levels: FloatArray, lags: int, use_level: bool) -> FloatArray:
     if use_level:
         rows.append(levels[lags:])
     return np.column_stack(rows)
+
+
+def _forward_errors(
+    levels: FloatArray,
+    lags: int,
+    kernel: str | None,
+    use_level: bool,
+    gammas: Sequence[float],
+    sigmas: Sequence[float] | None,
+    window: int,
+) -> FloatArray:
+    """One-step errors of a candidate refitted at each of the last ``window`` origins.
+
+    ``kernel`` None is a naive candidate: persistence when ``use_level`` is
+    False, drift (the mean change so far) when True. Sample ``r`` is the
+    change after epoch ``r + lags``; the origins are the last ``window`` of
+    ``r = 3 ... n - 1`` (three samples are the fewest a fit is made on).
+    """
+    target = np.diff(levels)[lags:]
+    X = _inputs(levels, lags, use_level and kernel is not None)[:-1]
+    origins = range(max(3, len(target) - window), len(target))
+    errors = np.empty(len(origins))
+    for i, r in enumerate(origins):
+        if kernel is None:
+            predicted = target[:r].mean() if use_level else 0.0
+        else:
+            model = LSSVMRegressorCV(gammas=gammas, sigmas=sigmas, kernel=kernel)
+            predicted = float(model.fit(X[:r], target[:r]).predict(X[r : r + 1])[0])
+        errors[i] = target[r] - predicted
+    return errors
 
 
 def _select(residuals: list[FloatArray], rule: str) -> int:
@@ -111,11 +155,17 @@ class FeatureForecaster(BaseEstimator):
     naive : bool, default=True
         Also offer the two parameter-free candidates: persistence (change 0)
         and drift (the mean change).
-    selection : {"min", "one_se"}, default="min"
-        "min": the candidate with the smallest mean squared leave-one-out
-        residual. "one_se": the simplest candidate within one standard error
-        of that minimum (complexity order: persistence, drift, linear,
-        linear+level, rbf, rbf+level).
+    score : {"forward", "loo"}, default="forward"
+        How candidates are scored: one-step forecast errors from the last
+        ``window`` origins of the history, each candidate refitted on the
+        samples before its origin ("forward"), or closed-form leave-one-out
+        residuals over the whole history ("loo", several times cheaper).
+    window : int, default=5
+        Number of origins of the forward score (the most recent ones), >= 2.
+    selection : {"one_se", "min"}, default="one_se"
+        "one_se": the simplest candidate whose mean squared error is within
+        one standard error of the smallest (complexity order: persistence,
+        drift, linear, linear+level, rbf, rbf+level). "min": the smallest.
 
     Attributes
     ----------
@@ -131,8 +181,9 @@ class FeatureForecaster(BaseEstimator):
         The constant change of a drift candidate (0.0 otherwise).
     use_level_ : ndarray of bool, shape (n_features,)
         Whether it takes the level as an input.
-    loo_rmse_ : ndarray of shape (n_features,)
-        Leave-one-out RMSE of its one-step change, in feature units.
+    rmse_ : ndarray of shape (n_features,)
+        RMSE of its scoring errors of the one-step change (forward or
+        leave-one-out), in feature units: the scale of the intervals.
     """
 
     def __init__(
@@ -144,7 +195,9 @@ class FeatureForecaster(BaseEstimator):
         use_level: bool | str = "auto",
         coverage: float = 0.9,
         naive: bool = True,
-        selection: str = "min",
+        score: str = "forward",
+        window: int = 5,
+        selection: str = "one_se",
     ) -> None:
         self.lags = lags
         self.gammas = gammas
@@ -153,6 +206,8 @@ class FeatureForecaster(BaseEstimator):
         self.use_level = use_level
         self.coverage = coverage
         self.naive = naive
+        self.score = score
+        self.window = window
         self.selection = selection
 
     def _check_history(self, history: npt.ArrayLike, what: str) -> FloatArray:
@@ -194,6 +249,10 @@ class FeatureForecaster(BaseEstimator):
             raise ValueError(f"coverage must be in (0, 1), got {self.coverage!r}")
         if self.selection not in ("one_se", "min"):
             raise ValueError(f"selection must be 'one_se' or 'min', got {self.selection!r}")
+        if self.score not in ("forward", "loo"):
+            raise ValueError(f"score must be 'forward' or 'loo', got {self.score!r}")
+        if not isinstance(self.window, int | np.integer) or self.window < 2:
+            raise ValueError(f"window must be an integer >= 2, got {self.window!r}")
         if self.use_level not in ("auto", True, False):
             raise ValueError(f"use_level must be 'auto', True or False, got {self.use_level!r}")
         kernels = tuple(self.kernels)
@@ -231,8 +290,23 @@ class FeatureForecaster(BaseEstimator):
                     model.fit(X, target)
                     name = kernel + ("+level" if with_level else "")
                     candidates.append((name, model, with_level, model.loo_residuals_))
-            pick = _select([c[3] for c in candidates], self.selection)
-            name, model, with_level, residuals = candidates[pick]
+            scores = [c[3] for c in candidates]
+            if self.score == "forward" and n - 3 >= 2:
+                scores = [
+                    _forward_errors(
+                        values[:, j],
+                        self.lags,
+                        None if model is None else name.split("+")[0],
+                        name == "drift" if model is None else with_level,
+                        self.gammas,
+                        self.sigmas,
+                        self.window,
+                    )
+                    for name, model, with_level, _ in candidates
+                ]
+            pick = _select(scores, self.selection)
+            name, model, with_level, _ = candidates[pick]
+            residuals = scores[pick]
             self.models_.append(model)
             self.chosen_.append(name)
             drift[j] = target.mean() if name == "drift" else 0.0
@@ -240,7 +314,7 @@ class FeatureForecaster(BaseEstimator):
             rmse[j] = np.sqrt(np.mean(residuals**2))
         self.drift_ = drift
         self.use_level_ = use_level
-        self.loo_rmse_ = rmse
+        self.rmse_ = rmse
         self.history_ = values
         self.n_features_in_ = n_features
         return self
@@ -297,5 +371,5 @@ class FeatureForecaster(BaseEstimator):
         if not return_interval:
             return out
         z = norm.ppf(0.5 + self.coverage / 2)
-        half = z * np.sqrt(np.arange(1, steps + 1))[:, None] * self.loo_rmse_[None, :]
+        half = z * np.sqrt(np.arange(1, steps + 1))[:, None] * self.rmse_[None, :]
         return out, out - half, out + half

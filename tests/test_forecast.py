@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from threadpoolctl import threadpool_limits
 
-from gprwarn.forecast import FeatureForecaster, _select, min_epochs
+from gprwarn.forecast import FeatureForecaster, _forward_errors, _select, min_epochs
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -40,6 +40,64 @@ def test_selection_rules():
     assert _select([simple, flexible], "one_se") == 0
     tight = np.array([0.1, -0.1, 0.1, -0.1])  # mean square 0.01, SE 0: no simpler one is close
     assert _select([simple, tight], "one_se") == 1
+
+
+@pytest.mark.parametrize(("kernel", "use_level"), [("linear", False), ("rbf", True)])
+def test_forward_errors_equal_forecasts_refitted_on_the_past(kernel, use_level):
+    rng = np.random.default_rng(7)
+    levels = np.cumsum(rng.normal(0.2, 1.0, 14)) + np.sin(np.arange(14))
+    lags = 2
+    errors = _forward_errors(levels, lags, kernel, use_level, (0.1, 10.0, 1e3), None, window=4)
+    expected = []
+    for r in range(len(levels) - lags - 1 - 4, len(levels) - lags - 1):
+        # sample r is the change after epoch r + lags: forecast it from the epochs up to there
+        seen = levels[: r + lags + 1, None]
+        model = FeatureForecaster(
+            lags=lags,
+            gammas=(0.1, 10.0, 1e3),
+            kernels=(kernel,),
+            use_level=use_level,
+            naive=False,
+            score="loo",
+        ).fit(seen)
+        expected.append(levels[r + lags + 1] - model.predict(1)[0, 0])
+    np.testing.assert_allclose(errors, expected, rtol=1e-9, atol=1e-12)
+    # the naive candidates: persistence predicts no change, drift the mean change so far
+    changes = np.diff(levels)[lags:]
+    origins = np.arange(len(changes) - 4, len(changes))
+    persistence = _forward_errors(levels, lags, None, False, (1.0,), None, window=4)
+    drift = _forward_errors(levels, lags, None, True, (1.0,), None, window=4)
+    np.testing.assert_array_equal(persistence, changes[origins])
+    np.testing.assert_allclose(drift, [changes[r] - changes[:r].mean() for r in origins])
+
+
+def test_a_drop_that_has_ended_is_not_carried_on():
+    """A feature that fell during a collapse and has been flat for 5 epochs stays flat.
+
+    Leave-one-out residuals, which look both ways in time, score the models
+    that learnt the fall as well as persistence, and the smallest of them
+    carries the fall on: the reason the forward score is the default.
+    """
+    carried = 0
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        fall = [12.7] * 6 + [12.3, 10.5, 6.7, 4.0, 3.2] + [3.0] * 10
+        levels = np.array(fall) + rng.normal(0.0, 0.05, 21)
+        history = levels[:16, None]
+        pred = FeatureForecaster().fit(history).predict(5)[:, 0]
+        assert np.abs(pred - levels[16:]).max() < 0.3
+        old = FeatureForecaster(score="loo", selection="min").fit(history).predict(5)[:, 0]
+        carried += np.abs(old - levels[16:]).max() >= 0.3
+    assert carried >= 5  # the scenario does tell the two scores apart
+
+
+def test_forward_score_needs_two_origins_and_falls_back_to_loo():
+    rng = np.random.default_rng(2)
+    history = np.cumsum(rng.normal(size=(7, 3)), axis=0)  # lags + 5 epochs: one origin
+    forward = FeatureForecaster().fit(history)
+    loo = FeatureForecaster(score="loo").fit(history)
+    assert forward.chosen_ == loo.chosen_
+    np.testing.assert_array_equal(forward.rmse_, loo.rmse_)
 
 
 def test_naive_candidates_can_be_switched_off():
@@ -101,6 +159,8 @@ def test_non_finite_history_names_the_feature_and_epoch():
         ({"use_level": "yes"}, "use_level must be"),
         ({"kernels": ("poly",)}, "kernels must be"),
         ({"selection": "best"}, "selection must be"),
+        ({"score": "aic"}, "score must be"),
+        ({"window": 1}, "window must be"),
     ],
 )
 def test_bad_parameters_are_named(params, message):
