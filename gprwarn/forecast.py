@@ -90,26 +90,27 @@ def _inputs(levels: FloatArray, lags: int, use_level: bool) -> FloatArray:
 def _forward_errors(
     levels: FloatArray,
     lags: int,
-    kernel: str | None,
-    use_level: bool,
+    candidate: str,
     gammas: Sequence[float],
     sigmas: Sequence[float] | None,
     window: int,
 ) -> FloatArray:
     """One-step errors of a candidate refitted at each of the last ``window`` origins.
 
-    ``kernel`` None is a naive candidate: persistence when ``use_level`` is
-    False, drift (the mean change so far) when True. Sample ``r`` is the
+    ``candidate`` is one of the names of ``chosen_``. Sample ``r`` is the
     change after epoch ``r + lags``; the origins are the last ``window`` of
     ``r = 3 ... n - 1`` (three samples are the fewest a fit is made on).
     """
+    kernel, _, level = candidate.partition("+")
     target = np.diff(levels)[lags:]
-    X = _inputs(levels, lags, use_level and kernel is not None)[:-1]
+    X = _inputs(levels, lags, level == "level")[:-1]
     origins = range(max(3, len(target) - window), len(target))
     errors = np.empty(len(origins))
     for i, r in enumerate(origins):
-        if kernel is None:
-            predicted = target[:r].mean() if use_level else 0.0
+        if candidate == "persistence":
+            predicted = 0.0
+        elif candidate == "drift":
+            predicted = target[:r].mean()
         else:
             model = LSSVMRegressorCV(gammas=gammas, sigmas=sigmas, kernel=kernel)
             predicted = float(model.fit(X[:r], target[:r]).predict(X[r : r + 1])[0])
@@ -294,15 +295,9 @@ class FeatureForecaster(BaseEstimator):
             if self.score == "forward" and n - 3 >= 2:
                 scores = [
                     _forward_errors(
-                        values[:, j],
-                        self.lags,
-                        None if model is None else name.split("+")[0],
-                        name == "drift" if model is None else with_level,
-                        self.gammas,
-                        self.sigmas,
-                        self.window,
+                        values[:, j], self.lags, c[0], self.gammas, self.sigmas, self.window
                     )
-                    for name, model, with_level, _ in candidates
+                    for c in candidates
                 ]
             pick = _select(scores, self.selection)
             name, model, with_level, _ = candidates[pick]

@@ -44,10 +44,11 @@ def test_selection_rules():
 
 @pytest.mark.parametrize(("kernel", "use_level"), [("linear", False), ("rbf", True)])
 def test_forward_errors_equal_forecasts_refitted_on_the_past(kernel, use_level):
+    candidate = kernel + ("+level" if use_level else "")
     rng = np.random.default_rng(7)
     levels = np.cumsum(rng.normal(0.2, 1.0, 14)) + np.sin(np.arange(14))
     lags = 2
-    errors = _forward_errors(levels, lags, kernel, use_level, (0.1, 10.0, 1e3), None, window=4)
+    errors = _forward_errors(levels, lags, candidate, (0.1, 10.0, 1e3), None, window=4)
     expected = []
     for r in range(len(levels) - lags - 1 - 4, len(levels) - lags - 1):
         # sample r is the change after epoch r + lags: forecast it from the epochs up to there
@@ -65,8 +66,8 @@ def test_forward_errors_equal_forecasts_refitted_on_the_past(kernel, use_level):
     # the naive candidates: persistence predicts no change, drift the mean change so far
     changes = np.diff(levels)[lags:]
     origins = np.arange(len(changes) - 4, len(changes))
-    persistence = _forward_errors(levels, lags, None, False, (1.0,), None, window=4)
-    drift = _forward_errors(levels, lags, None, True, (1.0,), None, window=4)
+    persistence = _forward_errors(levels, lags, "persistence", (1.0,), None, window=4)
+    drift = _forward_errors(levels, lags, "drift", (1.0,), None, window=4)
     np.testing.assert_array_equal(persistence, changes[origins])
     np.testing.assert_allclose(drift, [changes[r] - changes[:r].mean() for r in origins])
 
