@@ -2,10 +2,13 @@
 
 Run::
 
-    python benchmarks/bench_lssvm.py            # n = 100, 1000, 5000, 20000 (fixed-size only)
-                                                # search: n = 100, 250, 500, 1000
-    python benchmarks/bench_lssvm.py --quick    # fits n = 100, 1000; the same search
+    python benchmarks/bench_lssvm.py            # fits n = 100, 1000, 5000, 20000 (fixed-size
+                                                # only); exact search n = 100 ... 2000,
+                                                # fixed-size search n = 5000, 20000 (14 min)
+    python benchmarks/bench_lssvm.py --quick    # fits n = 100, 1000; exact search up to
+                                                # 1000, fixed-size search 5000 (5 min)
     python benchmarks/bench_lssvm.py --blas-threads 1   # on a machine shared with other jobs
+    python benchmarks/bench_lssvm.py --exact-search-only 5000   # Table 2 at other sizes
 
 Data: Friedman #1 (10 inputs, 5 informative, noise sd 1), test set of 2000
 samples. Every model gets the same inputs (standardised on the training set)
@@ -294,10 +297,21 @@ def main() -> None:
     parser.add_argument(
         "--landmarks", type=int, nargs="+", default=[500, 2000], help="fixed-size m values"
     )
+    parser.add_argument(
+        "--exact-search-only",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="print only Table 2 (the default grid, exact model) at these sizes",
+    )
     args = parser.parse_args()
     warnings.simplefilter("error")  # a jitter or convergence warning would void the figures
     print(f"BLAS threads: {args.blas_threads or 'default'}")
+    default_sigmas = tuple(default_sigma(10) * f for f in DEFAULT_SIGMA_FACTORS)
     with threadpool_limits(limits=args.blas_threads, user_api="blas"):
+        if args.exact_search_only:  # n = 5000 takes about 15 minutes
+            search_table("Table 2", args.exact_search_only, DEFAULT_GAMMAS, default_sigmas)
+            return
         # The search tables' middle sizes show how the ratio falls as n grows: one
         # tridiagonal reduction per width against 5 x G Cholesky factorisations.
         search_sizes = [100, 250, 500, 1000]
@@ -307,7 +321,6 @@ def main() -> None:
             fit_table([100, 1000, 5000, 20000], args.landmarks)
         if not args.quick:
             search_sizes.append(2000)
-        default_sigmas = tuple(default_sigma(10) * f for f in DEFAULT_SIGMA_FACTORS)
         search_table("Table 2", search_sizes, DEFAULT_GAMMAS, default_sigmas)
         search_table("Table 3", search_sizes, SMALL_GAMMAS, SMALL_SIGMAS)
         path_table([100, 250, 500, 1000] if args.quick else [100, 250, 500, 1000, 2000])
