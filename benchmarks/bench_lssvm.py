@@ -217,7 +217,7 @@ def search_table(
 
 
 def reduction(K: np.ndarray) -> None:
-    """What every exact LOO path pays per width, whatever follows: ``dsytrd`` + ``dorgqr``."""
+    """The reduction ``loo_path`` pays per width before anything else: ``dsytrd`` + ``dorgqr``."""
     lapack = scipy.linalg.lapack
     n = len(K)
     c, _, _, tau, _ = lapack.dsytrd(K, lower=1, lwork=int(lapack.dsytrd_lwork(n, lower=1)[0]))
