@@ -139,18 +139,9 @@ class _SelectorMixin:
         The leave-one-out residuals are the path's (``loo_residuals``, in the
         estimator's units and shape), so the refit skips its own.
         """
-        final = estimator(
-            gamma=float(gamma),
-            sigma=float(sigma),
-            kernel=self.kernel,
-            degree=self.degree,
-            coef0=self.coef0,
-            kernel_params=self.kernel_params,
-            standardize=self.standardize,
-            n_components=self.n_components,
-            random_state=self.random_state,
-            compute_loo=False,
-        )
+        # Every selector parameter but the grid is the estimator's own parameter.
+        shared = {k: v for k, v in self.get_params().items() if k not in ("gammas", "sigmas")}
+        final = estimator(gamma=float(gamma), sigma=float(sigma), compute_loo=False, **shared)
         final.fit(X, y)
         for name, value in vars(final).items():
             if name.endswith("_") and name not in ("n_features_in_", "feature_names_in_"):
