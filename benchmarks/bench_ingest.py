@@ -35,8 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from monitor_sites import site_survey
 
-from gprwarn.ingest import ingest_file, ingest_paths
-from gprwarn.rules import WarningSettings
+from gprwarn.core import WarningSettings
+from gprwarn.site.ingest import ingest_file, ingest_paths
 from gprwarn.store import EpochRecord, open_store
 from gprwarn.survey import Survey, write_survey
 

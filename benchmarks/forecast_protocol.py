@@ -91,7 +91,7 @@ def synthetic_survey(seed: int = 0):
 
 def feature_history(survey) -> np.ndarray:
     """Per-epoch Table 1 features, shape (epochs, 14), as ``gprwarn features`` computes them."""
-    from gprwarn.cli.features import survey_features
+    from gprwarn.site.records import survey_features
 
     result = survey_features(survey)
     return np.array([[e["features"][name] for name in FEATURE_NAMES] for e in result["epochs"]])

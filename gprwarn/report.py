@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gprwarn.rules import (
+from gprwarn.core import (
     Level,
     Reference,
     WarningSettings,
@@ -32,6 +32,7 @@ from gprwarn.rules import (
     reference_length,
     relative_drop,
 )
+from gprwarn.exceptions import ReportError
 from gprwarn.store import EpochRecord, Store
 
 LEVEL_COLORS = {
@@ -40,10 +41,6 @@ LEVEL_COLORS = {
     Level.CRITICAL: "#c62828",
     Level.UNKNOWN: "#757575",
 }
-
-
-class ReportError(ValueError):
-    """The report cannot be made (unknown site, unknown epoch)."""
 
 
 def _pyplot() -> Any:

@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from gprwarn.exceptions import SurveyError
+
 FORMAT_VERSION = 1
 
 #: Global attributes giving the opening's geometry, in metres.
@@ -46,14 +48,6 @@ class Violation:
 
     def __str__(self) -> str:
         return f"{self.file}: {self.variable}: {self.rule}"
-
-
-class SurveyError(ValueError):
-    """A survey file breaks the contract; ``violations`` lists every breach."""
-
-    def __init__(self, violations: list[Violation]):
-        self.violations = list(violations)
-        super().__init__("; ".join(str(v) for v in self.violations))
 
 
 @dataclass(frozen=True)

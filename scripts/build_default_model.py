@@ -33,7 +33,7 @@ CAMPAIGN = {
 
 _LOAD_PROBE = """
 import sys, time
-import gprwarn.ingest, gprwarn.store, gprwarn.rules
+import gprwarn.site.ingest, gprwarn.store, gprwarn.core
 from gprwarn.topology import barcodes, features
 t = time.perf_counter()
 from gprwarn.learn.rule import load_rule
@@ -86,7 +86,7 @@ def record_provenance(directory: Path) -> None:
 
 
 def main() -> None:
-    from gprwarn.learn.inputs import load_sequences
+    from gprwarn.learn.dataset import load_sequences
     from gprwarn.learn.model import save_learned_model, train
     from synth.campaign import plan, progress_line, run_campaign
 

@@ -408,7 +408,7 @@ def standing_table(ev: object) -> str:
 def main() -> None:
     from gprwarn.learn import evaluate as ev
     from gprwarn.learn import labels
-    from gprwarn.learn.inputs import load_sequences
+    from gprwarn.learn.dataset import load_sequences
     from gprwarn.learn.model import load_learned_model
     from gprwarn.learn.rule import default_model_path
     from synth.campaign import RANGES, plan, progress_line, run_campaign

@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 from monitor_sites import site_survey
 
-from gprwarn.ingest import (
+from gprwarn.core import Level, WarningSettings
+from gprwarn.site.assess import reevaluate
+from gprwarn.site.ingest import (
     REJECTED,
     STORED,
     UNCHANGED,
     expand_paths,
     ingest_file,
     ingest_paths,
-    reevaluate,
 )
-from gprwarn.rules import Level, WarningSettings
 from gprwarn.store import open_store
 from gprwarn.survey import Survey, validate_survey, write_survey
 
@@ -261,7 +261,7 @@ def test_the_band_on_the_detected_blocks_keeps_a_gappy_quiet_site_ok(tmp_path, s
     against a 1.25 % edge: a false WARNING. On the blocks it detected, the band
     is wider; ingest estimates it where the site's band would alarm.
     """
-    from gprwarn.rules import SAME_BLOCKS_DROP_STD, Reference
+    from gprwarn.core import SAME_BLOCKS_DROP_STD, Reference
 
     survey = site_survey(site_id="s16", convergence=[0.0] * 40, missing=0.15, seed=16)
     path = write_survey(survey, tmp_path / "gappy.nc")
@@ -451,8 +451,8 @@ def _leaves_band(survey: Survey, region_ids: np.ndarray) -> int | None:
     Straight from the file (not the store), with an independent, larger band
     estimate (256 perturbations, another seed) than the 64 ingest uses.
     """
-    from gprwarn.ingest import reference_index
-    from gprwarn.rules import estimate_noise_band
+    from gprwarn.noise import estimate_noise_band
+    from gprwarn.site.records import reference_index
     from gprwarn.topology import barcodes, features, region_cloud
 
     ref = reference_index(survey)
@@ -547,7 +547,7 @@ def test_an_older_natural_state_is_refused_until_the_site_is_forgotten(tmp_path)
 
 
 def test_interleave_takes_directories_in_turn_keeping_their_order():
-    from gprwarn.ingest import _interleave
+    from gprwarn.site.ingest import _interleave
 
     files = ["a/1.nc", "a/2.nc", "a/3.nc", "b/1.nc", "c/1.nc", "c/2.nc"]
     out = _interleave(files)

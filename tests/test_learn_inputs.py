@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 from monitor_sites import site_survey
 
+from gprwarn.core import NoiseBand, Observation, Reference, WarningSettings
+from gprwarn.learn.dataset import load_sequences
 from gprwarn.learn.inputs import (
     COUNT_STD_FLOOR,
     DROP_STD_FLOOR,
     INPUT_NAMES,
     TREND_EPOCHS,
     epoch_inputs,
-    load_sequences,
     sequence_inputs,
 )
-from gprwarn.rules import NoiseBand, Observation, Reference, WarningSettings
 from gprwarn.survey import write_survey
 
 FAST = WarningSettings(noise_samples=16)

@@ -8,7 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from gprwarn.learn.inputs import INPUT_NAMES, SiteSequence
+from gprwarn.core import NoiseBand, Observation, Reference
+from gprwarn.learn.dataset import SiteSequence
+from gprwarn.learn.inputs import INPUT_NAMES
 from gprwarn.learn.labels import State
 from gprwarn.learn.model import (
     GAMMAS,
@@ -18,7 +20,6 @@ from gprwarn.learn.model import (
     train,
     training_set,
 )
-from gprwarn.rules import NoiseBand, Observation, Reference
 
 
 def make_sequence(kind: str, seed: int, epochs: int = 10) -> SiteSequence:

@@ -9,10 +9,7 @@ import numpy as np
 import pytest
 from monitor_sites import site_survey
 
-from gprwarn.learn import rule as learned
-from gprwarn.learn.model import LearnedModel, LearnedModelError, save_learned_model
-from gprwarn.lssvm import LSSVMClassifier
-from gprwarn.rules import (
+from gprwarn.core import (
     Level,
     NoiseBand,
     Observation,
@@ -21,6 +18,10 @@ from gprwarn.rules import (
     build_rules,
     evaluate,
 )
+from gprwarn.learn import rule as learned
+from gprwarn.learn.model import LearnedModel, LearnedModelError, save_learned_model
+from gprwarn.lssvm import LSSVMClassifier
+from gprwarn.site.assess import site_rules
 
 
 @pytest.fixture(scope="module")
@@ -131,13 +132,16 @@ def test_shipped_default_model_loads():
 
 
 def test_no_model_setting_builds_no_model_rule():
-    assert "model" not in [r.name for r in build_rules(WarningSettings())]
+    assert "model" not in [r.name for r in site_rules(WarningSettings())]
+    assert "model" not in [
+        r.name for r in build_rules(WarningSettings(extra={"model": "default"}))
+    ]
 
 
 def test_joins_the_engine_and_names_itself(model, tmp_path):
     path = tmp_path / "m.json"
     save_learned_model(model, path)
-    rules = build_rules(WarningSettings(extra={"model": str(path)}))
+    rules = site_rules(WarningSettings(extra={"model": str(path)}))
     verdict = evaluate(rules, reference(), [obs(20.0), obs(14.0, 1)], 1)
     assert verdict.level == Level.CRITICAL
     assert "model" in [f.rule for f in verdict.findings]
@@ -146,7 +150,7 @@ def test_joins_the_engine_and_names_itself(model, tmp_path):
 
 def test_ingest_stores_the_models_findings(model, tmp_path):
     """The wiring: a model named in the site's settings joins its rules."""
-    from gprwarn.ingest import ingest_file
+    from gprwarn.site.ingest import ingest_file
     from gprwarn.store import open_store
     from gprwarn.survey import write_survey
 

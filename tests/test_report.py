@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from monitor_sites import site_survey
 
-from gprwarn.ingest import ingest_file
+from gprwarn.core import WarningSettings
 from gprwarn.report import ReportError, choose_epochs, make_report
-from gprwarn.rules import WarningSettings
+from gprwarn.site.ingest import ingest_file
 from gprwarn.store import open_store
 from gprwarn.survey import write_survey
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gprwarn.rules import (
+from gprwarn.core import (
     Finding,
     H1DropRule,
     Level,
@@ -19,13 +19,13 @@ from gprwarn.rules import (
     Reference,
     WarningSettings,
     build_rules,
-    estimate_noise_band,
     evaluate,
     lookback,
     register_rule,
     unregister_rule,
     worst,
 )
+from gprwarn.noise import estimate_noise_band
 
 BAND = NoiseBand(
     sigma=0.02,
@@ -95,7 +95,7 @@ def test_band_scales_with_the_epochs_uncertainty():
 
 @pytest.mark.parametrize(("same_blocks_std", "widen"), [(None, 1.0), (0.001, 1.0), (0.003, 2.0)])
 def test_a_gappy_epochs_band_on_its_blocks_only_ever_widens(same_blocks_std, widen):
-    from gprwarn.rules import SAME_BLOCKS_DROP_STD, drop_band
+    from gprwarn.core import SAME_BLOCKS_DROP_STD, drop_band
 
     obs = _obs(20.0 * (1 - 0.009), missing=4)
     if same_blocks_std is not None:
@@ -237,7 +237,7 @@ def test_drop_rule_name_and_factor():
 
 
 def test_a_gappy_epoch_after_an_alarm_keeps_the_alarm():
-    from gprwarn.rules import hold
+    from gprwarn.core import hold
 
     gappy = _level([_obs(10.0, missing=30)])
     assert gappy.level == Level.UNKNOWN

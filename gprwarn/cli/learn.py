@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
 import click
 
+from gprwarn.cli.options import jobs_option, json_option
+
 
 def _sequences(paths: tuple[str, ...], jobs: int) -> Any:
-    from gprwarn.learn.inputs import load_sequences
+    from gprwarn.learn.dataset import load_sequences
 
     try:
         return load_sequences(list(paths), jobs=jobs)
@@ -31,14 +32,14 @@ def _sequences(paths: tuple[str, ...], jobs: int) -> Any:
     help="Model file to write (JSON).",
 )
 @click.option("--name", default="model", show_default=True, help="Rule name of its findings.")
-@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
+@jobs_option("Worker processes for the barcodes of the files.")
 def train(paths: tuple[str, ...], output: Path, name: str, jobs: int) -> None:
     """Train the learned warning model on labelled survey files (campaigns) in PATHS.
 
     Labels come from the files' ground truth (truth_crown_displacement and
     truth_broken_fraction, or a user-given truth_state), as gprwarn.learn.labels defines.
     """
-    from gprwarn.learn.labels import LabelError
+    from gprwarn.exceptions import LabelError
     from gprwarn.learn.model import save_learned_model
     from gprwarn.learn.model import train as fit
 
@@ -67,19 +68,19 @@ def train(paths: tuple[str, ...], output: Path, name: str, jobs: int) -> None:
     default=None,
     help="Model file (default: the shipped model).",
 )
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON document.")
-@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
+@json_option("Print one JSON document.")
+@jobs_option("Worker processes for the barcodes of the files.")
 def evaluate(paths: tuple[str, ...], model_path: str | None, as_json: bool, jobs: int) -> None:
     """Score the learned model and two simple alarms on labelled survey files in PATHS.
 
     Prints the per-epoch confusion tables, the detection of collapse-imminent
     epochs, false alarms on quiet sequences, and lead times (docs/EVALUATION.md).
     """
+    from gprwarn.exceptions import LabelError, LearnedModelError, ModelFileError
     from gprwarn.learn import evaluate as ev
-    from gprwarn.learn.labels import LabelError
-    from gprwarn.learn.model import LearnedModelError, load_learned_model
+    from gprwarn.learn.model import load_learned_model
     from gprwarn.learn.rule import default_model_path
-    from gprwarn.lssvm import ModelFileError
+    from gprwarn.plainfile import jsonable
 
     path = model_path or str(default_model_path())
     try:
@@ -95,7 +96,7 @@ def evaluate(paths: tuple[str, ...], model_path: str | None, as_json: bool, jobs
         raise SystemExit(1) from None
     if as_json:
         data = ev.to_dict(result)
-        click.echo(json.dumps(_jsonable(data), indent=2, allow_nan=False))
+        click.echo(json.dumps(jsonable(data), indent=2, allow_nan=False))
         return
     out = sys.stdout
     out.write(
@@ -108,13 +109,3 @@ def evaluate(paths: tuple[str, ...], model_path: str | None, as_json: bool, jobs
             f"{name}: true state against level\n{ev.confusion_table(result.scores[name])}\n\n"
         )
     out.write("lead times (epochs before collapse)\n" + ev.lead_table(result) + "\n")
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

@@ -9,75 +9,22 @@ or matplotlib.
 from __future__ import annotations
 
 import json
-import re
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import click
 
-_DB_HELP = (
-    "The store (SQLite file). Default: $GPRWARN_DB, else "
-    "$XDG_DATA_HOME/gprwarn/gprwarn.sqlite (~/.local/share/gprwarn/gprwarn.sqlite)."
-)
-_DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?)\s*([smhdw]?)\s*$")
-_SECONDS = {"": 1, "s": 1, "m": 60, "h": 3600, "d": 86400, "w": 604800}
-
-
-def _db_option(command: Any) -> Any:
-    return click.option("--db", type=click.Path(dir_okay=False), default=None, help=_DB_HELP)(
-        command
-    )
-
-
-def parse_duration(text: str) -> float:
-    """Seconds in ``"90"``, ``"90s"``, ``"15m"``, ``"36h"``, ``"2d"`` or ``"1w"``."""
-    match = _DURATION.match(text)
-    if not match:
-        raise click.BadParameter(f"{text!r} is not a duration such as 90s, 15m, 36h, 2d or 1w")
-    return float(match.group(1)) * _SECONDS[match.group(2)]
-
-
-def _iso(time_ns: int) -> str:
-    seconds, ns = divmod(int(time_ns), 1_000_000_000)
-    stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(seconds))
-    return f"{stamp}{f'.{ns:09d}'.rstrip('0') if ns else ''}Z"
-
+from gprwarn.cli.options import db_option, jobs_option, json_option, parse_duration
 
 # ---------------------------------------------------------------- ingest
 
 
-def _model_setting(model: str) -> str:
-    """The stored form of ``--model``, loaded once now so a bad model fails before any file."""
-    from gprwarn.learn.model import LearnedModelError
-    from gprwarn.learn.rule import DEFAULT, OFF, learned_rule_factory
-    from gprwarn.rules import WarningSettings
-
-    choice = model.strip()
-    if choice.lower() in OFF:
-        return "none"
-    # A path is stored absolute: cron runs from anywhere.
-    setting = DEFAULT if choice.lower() == DEFAULT else str(Path(choice).resolve())
-    try:
-        learned_rule_factory(WarningSettings(extra={"model": setting}))
-    except LearnedModelError as exc:
-        raise click.BadParameter(str(exc), param_hint="--model") from None
-    return setting
-
-
 @click.command()
 @click.argument("paths", nargs=-1, required=True)
-@_db_option
+@db_option
 @click.option("--replace", is_flag=True, help="Replace stored epochs whose content differs.")
-@click.option(
-    "-j",
-    "--jobs",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Worker processes (netCDF is not thread-safe, so processes, not threads).",
-)
+@jobs_option("Worker processes (netCDF is not thread-safe, so processes, not threads).")
 @click.option(
     "--region-size",
     type=click.IntRange(min=3),
@@ -137,16 +84,21 @@ def ingest(
     Exit status: 0 when every file was stored or unchanged, 1 when any file
     was rejected (the others are still stored), 2 for a usage error.
     """
-    from gprwarn.ingest import REJECTED, expand_paths, ingest_paths
-    from gprwarn.rules import WarningSettings
-    from gprwarn.store import StoreError
+    from gprwarn.core import WarningSettings
+    from gprwarn.exceptions import LearnedModelError, StoreError
+    from gprwarn.learn.rule import model_setting
+    from gprwarn.site.ingest import REJECTED, expand_paths, ingest_paths
 
+    try:
+        chosen = model_setting(model)  # loaded once now: a bad model fails before any file
+    except LearnedModelError as exc:
+        raise click.BadParameter(str(exc), param_hint="--model") from None
     settings = WarningSettings(
         region_size=region_size,
         band_z=band_z,
         critical_factor=critical_factor,
         count_margin=count_margin,
-        extra={"model": _model_setting(model)},
+        extra={"model": chosen},
     )
     files = expand_paths(paths)
     counts = {"stored": 0, "unchanged": 0, "rejected": 0, "epochs": 0}
@@ -190,72 +142,6 @@ def ingest(
 # ---------------------------------------------------------------- status
 
 
-def site_status(
-    store: Any, site_id: str, *, max_age_s: float | None = None, now_s: float | None = None
-) -> dict[str, Any]:
-    """The status of one site as plain data: level, reason and the numbers behind them."""
-    from gprwarn.rules import (
-        Level,
-        Reference,
-        WarningSettings,
-        drop_band,
-        observe,
-        reference_length,
-        relative_drop,
-    )
-
-    site = store.get_reference(site_id)
-    out: dict[str, Any] = {"site_id": site_id}
-    if site is None:
-        out.update(level="UNKNOWN", reason=f"site {site_id!r} is not in the store", findings=[])
-        return out
-    latest = store.latest([site_id])
-    if not latest:
-        out.update(level="UNKNOWN", reason="no epoch stored for this site", findings=[])
-        return out
-    summary = latest[0]
-    reference = Reference.from_dict(site[0])
-    settings = WarningSettings.from_dict(site[1])
-    obs = observe(summary)
-    bounds = drop_band(reference, obs)
-    level, findings = Level(summary.level), list(summary.findings)
-    now_s = time.time() if now_s is None else now_s
-    age = now_s - summary.time_ns / 1e9
-    limit = max_age_s if max_age_s is not None else settings.stale_after_s
-    out.update(
-        latest_epoch=_iso(summary.time_ns),
-        event=summary.event,
-        age_s=age,
-        h1_longest_length=summary.features.get("h1_longest_length"),
-        # on this epoch's detected blocks: the length the drop is measured against
-        reference_h1_longest_length=reference_length(reference, obs),
-        reference_epoch=_iso(reference.time_ns),
-        relative_drop=relative_drop(reference, obs),
-        noise_band_low=None if bounds is None else bounds[0],
-        noise_band_high=None if bounds is None else bounds[1],
-        critical_drop=None if bounds is None else settings.critical_factor * bounds[1],
-        h1_count=summary.features.get("h1_count"),
-        n_missing=summary.n_missing,
-        n_region=summary.n_region,
-        source=summary.source,
-    )
-    if limit is not None and age > limit:
-        stale = {
-            "rule": "stale",
-            "level": "UNKNOWN",
-            "reason": f"latest survey is {age / 86400:.1f} d old, older than "
-            f"{limit / 86400:.3g} d (the level before was {level.name})",
-            "value": age,
-            "threshold": limit,
-        }
-        level, findings = Level.UNKNOWN, [stale]
-    reason = "; ".join(f"{f['rule']}: {f['reason']}" for f in findings) or (
-        "longest H1 bar within its noise band"
-    )
-    out.update(level=level.name, reason=reason, findings=findings)
-    return out
-
-
 def _status_line(s: dict[str, Any]) -> str:
     if "latest_epoch" not in s:
         return f"{s['level']} {s['site_id']}: {s['reason']}"
@@ -297,8 +183,8 @@ def _perfdata(s: dict[str, Any]) -> str:
 
 @click.command()
 @click.argument("sites", nargs=-1)
-@_db_option
-@click.option("--json", "as_json", is_flag=True, help="One JSON object per site, in a list.")
+@db_option
+@json_option("One JSON object per site, in a list.")
 @click.option("--perfdata", is_flag=True, help="Append monitoring-plugin performance data.")
 @click.option(
     "--max-age",
@@ -315,8 +201,10 @@ def status(
     sites shown: 0 OK, 1 WARNING, 2 CRITICAL, 3 UNKNOWN (CRITICAL is worst,
     then WARNING, then UNKNOWN).
     """
-    from gprwarn.rules import Level, worst
-    from gprwarn.store import StoreError, open_store, resolve_db_path
+    from gprwarn.core import Level, severity, worst
+    from gprwarn.exceptions import StoreError
+    from gprwarn.site.status import site_status
+    from gprwarn.store import open_store, resolve_db_path
 
     max_age_s = None if max_age is None else parse_duration(max_age)
     try:
@@ -332,8 +220,7 @@ def status(
     if as_json:
         click.echo(json.dumps(rows, indent=2))
     else:
-        order = {"CRITICAL": 0, "WARNING": 1, "UNKNOWN": 2, "OK": 3}
-        rows.sort(key=lambda r: (order[r["level"]], r["site_id"]))
+        rows.sort(key=lambda r: (-severity(r["level"]), r["site_id"]))
         lines = [_status_line(r) for r in rows]
         if perfdata:
             # The plugin convention reads performance data after the first line's '|'.
@@ -354,45 +241,17 @@ def _unknown_exit(reason: str, as_json: bool) -> None:
 # ---------------------------------------------------------------- history
 
 
-def history_rows(store: Any, site_id: str) -> list[dict[str, Any]]:
-    """Every epoch of a site in time order: features, level and why."""
-    from gprwarn.rules import Level, Reference, drop_band, observe, relative_drop
-
-    site = store.get_reference(site_id)
-    if site is None:
-        return []
-    reference = Reference.from_dict(site[0])
-    rows = []
-    for summary in store.summaries(site_id):
-        obs = observe(summary)
-        bounds = drop_band(reference, obs)
-        rows.append(
-            {
-                "time": _iso(summary.time_ns),
-                "event": summary.event,
-                "level": Level(summary.level).name,
-                "reason": "; ".join(f"{f['rule']}: {f['reason']}" for f in summary.findings),
-                "relative_drop": relative_drop(reference, obs),
-                "noise_band_high": None if bounds is None else bounds[1],
-                "sigma": summary.sigma,
-                "n_missing": summary.n_missing,
-                **summary.features,
-                "source": summary.source,
-            }
-        )
-    return rows
-
-
 @click.command()
 @click.argument("site")
-@_db_option
+@db_option
 @click.option("--csv", "as_csv", is_flag=True, help="Comma-separated values, one row an epoch.")
-@click.option("--json", "as_json", is_flag=True, help="A JSON list, one object an epoch.")
+@json_option("A JSON list, one object an epoch.")
 def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
     """Every epoch of SITE, in time order: its features and its level.
 
     Exit status 0, or 1 when the site is not in the store.
     """
+    from gprwarn.site.status import history_rows
     from gprwarn.store import open_store
 
     if as_csv and as_json:
@@ -433,7 +292,7 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
 
 @click.command()
 @click.argument("site")
-@_db_option
+@db_option
 @click.option(
     "-o",
     "--out",
@@ -455,7 +314,8 @@ def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> 
 
     Exit status 0, or 1 when the site is not in the store.
     """
-    from gprwarn.report import ReportError, make_report
+    from gprwarn.exceptions import ReportError
+    from gprwarn.report import make_report
     from gprwarn.store import open_store
 
     with open_store(db, create=False) as store:
@@ -469,7 +329,7 @@ def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> 
 
 @click.command()
 @click.argument("sites", nargs=-1, required=True)
-@_db_option
+@db_option
 @click.option("--yes", is_flag=True, help="Do not ask for confirmation (scripts).")
 def forget(sites: tuple[str, ...], db: str | None, yes: bool) -> None:
     """Remove sites, their epochs and the record of their files from the store.
@@ -478,7 +338,8 @@ def forget(sites: tuple[str, ...], db: str | None, yes: bool) -> None:
     forget it, then ingest its files again. All the named sites go in one
     transaction, or none when one of them is unknown.
     """
-    from gprwarn.store import StoreError, open_store, resolve_db_path
+    from gprwarn.exceptions import StoreError
+    from gprwarn.store import open_store, resolve_db_path
 
     path = resolve_db_path(db)
     try:

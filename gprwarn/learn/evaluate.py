@@ -63,9 +63,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from gprwarn.core import Level, relative_drop
 from gprwarn.learn import labels
-from gprwarn.learn.inputs import SiteSequence
-from gprwarn.rules import Level, relative_drop
+from gprwarn.learn.dataset import SiteSequence
 
 #: The study's collapse boundary: the longest H1 bar 0.6 % below the natural state.
 STUDY_DROP = 0.006
@@ -96,11 +96,10 @@ def model_levels(model: Any, seq: SiteSequence) -> npt.NDArray[np.int64]:
 
 
 def rules_levels(seq: SiteSequence, settings: Any = None) -> npt.NDArray[np.int64]:
-    """The registered rules' level for every epoch, the learned rule excluded."""
-    from gprwarn.rules import WarningSettings, build_rules, evaluate
+    """The core rules' level for every epoch (no learned model: the core has none)."""
+    from gprwarn.core import WarningSettings, build_rules, evaluate
 
-    settings = settings or WarningSettings()
-    rules = [r for r in build_rules(settings) if type(r).__name__ != "LearnedRule"]
+    rules = build_rules(settings or WarningSettings())
     out = np.zeros(seq.n_epochs, dtype=np.int64)
     for k in range(seq.n_epochs):
         out[k] = _alarm_level(evaluate(rules, seq.reference, seq.observations, k).level)

@@ -43,24 +43,15 @@ locates the collapse zone, but :func:`truth_table` returns it for reports.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from enum import IntEnum
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from gprwarn.exceptions import LabelError
 
-class State(IntEnum):
-    """The per-epoch damage state; the values are the class labels the model learns."""
-
-    STABLE = 0
-    DAMAGED = 1
-    COLLAPSE_IMMINENT = 2
-
-    @property
-    def label(self) -> str:
-        return self.name.lower().replace("_", " ")
-
+# Defined with the model that predicts it, labelled here.
+from gprwarn.learn.predict import State as State
 
 #: Collapse: crown displacement since the reference, as a fraction of the opening height.
 COLLAPSE_CROWN = 0.03
@@ -77,10 +68,6 @@ TRUTH_CROWN = "truth_crown_displacement"
 TRUTH_BROKEN = "truth_broken_fraction"
 TRUTH_MAX = "truth_max_displacement"
 TRUTH_STATE = "truth_state"
-
-
-class LabelError(ValueError):
-    """A survey lacks the ground truth the states are defined from."""
 
 
 def _series(truth: Mapping[str, Any], name: str, n: int | None, source: str) -> npt.NDArray:

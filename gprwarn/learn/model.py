@@ -20,16 +20,15 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from gprwarn.learn import labels
-from gprwarn.learn.inputs import SiteSequence, sequence_gates
+from gprwarn.learn.dataset import SiteSequence
+from gprwarn.learn.inputs import sequence_gates
 from gprwarn.learn.predict import (
     GATE,
     LEARN_FORMAT,
@@ -38,13 +37,13 @@ from gprwarn.learn.predict import (
     LearnedModelError,
     RBFPredictor,
     alarm_scores,
-    checksum,
     decision_matrix,
     pack,
     read_document,
     read_model,
     unpack,
 )
+from gprwarn.plainfile import checksum, write_json_object
 
 __all__ = [
     "FALSE_ALARM_TARGET",
@@ -289,15 +288,11 @@ def model_document(model: LearnedModel) -> dict[str, Any]:
     ValueError
         When a value is not plain finite data.
     """
-    from gprwarn.lssvm import save_model
+    from gprwarn.lssvm.io import model_document as lssvm_document
 
-    fd, tmp = tempfile.mkstemp(prefix=".gprwarn-lssvm-", suffix=".json")
-    os.close(fd)
-    try:
-        save_model(model.estimator, tmp)
-        lssvm = json.loads(Path(tmp).read_text())
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    # Through JSON and back, as a saved LS-SVM file would be read: the document
+    # then holds exactly the values a file does.
+    lssvm = json.loads(json.dumps(lssvm_document(model.estimator), allow_nan=False))
     document: dict[str, Any] = {
         "format": LEARN_FORMAT,
         "format_version": LEARN_FORMAT_VERSION,
@@ -322,16 +317,7 @@ def model_document(model: LearnedModel) -> dict[str, Any]:
 
 def save_learned_model(model: LearnedModel, path: str | os.PathLike[str]) -> None:
     """Write the model file (plain JSON, see :mod:`gprwarn.learn.predict`), atomically."""
-    document = model_document(model)
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    os.close(fd)
-    try:
-        Path(tmp).write_text(json.dumps(document, allow_nan=False, separators=(",", ":")))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_json_object(path, model_document(model))
 
 
 def _plain(value: Any) -> Any:
@@ -361,9 +347,7 @@ def load_learned_model(path: str | os.PathLike[str], *, full: bool = False) -> L
     model = read_model(path)
     if not full:
         return model
-    import hashlib
-
-    from gprwarn.lssvm import load_model
+    from gprwarn.lssvm.io import model_from_document
 
     file = str(path)
     part = read_document(path)["lssvm"]
@@ -374,15 +358,8 @@ def load_learned_model(path: str | os.PathLike[str], *, full: bool = False) -> L
         "params": part["params"],
         "fitted": {k: _plain(unpack(file, k, v)) for k, v in part["fitted"].items()},
     }
-    # The LS-SVM file's own canonical form and checksum (gprwarn.lssvm.io); the learned file's
-    # checksum already vouches for the content.
-    text = json.dumps(lssvm, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    lssvm["checksum"] = "sha256:" + hashlib.sha256(text.encode()).hexdigest()
-    fd, tmp = tempfile.mkstemp(prefix=".gprwarn-lssvm-", suffix=".json")
-    os.close(fd)
-    try:
-        Path(tmp).write_text(json.dumps(lssvm, allow_nan=False, separators=(",", ":")))
-        model.estimator = load_model(tmp)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    # The LS-SVM's own checks run on the estimator's part, under its own checksum: the
+    # learned file's checksum already vouches for the content.
+    lssvm["checksum"] = checksum(lssvm)
+    model.estimator = model_from_document(lssvm, file)
     return model

@@ -34,19 +34,18 @@ refusal is a :class:`LearnedModelError` naming the file, the field and the rule.
 from __future__ import annotations
 
 import base64
-import hashlib
-import json
 import math
 import os
 from dataclasses import dataclass, field
+from enum import IntEnum
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from gprwarn.learn import labels
+from gprwarn.exceptions import LearnedModelError
 from gprwarn.learn.inputs import INPUT_NAMES, INPUT_VERSION, TREND_EPOCHS
-from gprwarn.plainfile import PlainFileError, read_json_object
+from gprwarn.plainfile import checksum, read_json_object
 
 LEARN_FORMAT = "gprwarn.learn"
 LEARN_FORMAT_VERSION = 2
@@ -62,15 +61,23 @@ _PACK_MIN = 8
 _DTYPES = {"<f8": np.dtype("<f8"), "<i8": np.dtype("<i8")}
 
 
-class LearnedModelError(PlainFileError):
-    """A learned model file is malformed, edited, or made for other inputs."""
+class State(IntEnum):
+    """The per-epoch damage state; the values are the class labels the model learns."""
+
+    STABLE = 0
+    DAMAGED = 1
+    COLLAPSE_IMMINENT = 2
+
+    @property
+    def label(self) -> str:
+        return self.name.lower().replace("_", " ")
 
 
 def decision_matrix(decision: npt.ArrayLike, classes: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Decision values as one column per state (stable, damaged, imminent); -inf if unseen."""
     d = np.asarray(decision, dtype=np.float64)
     classes = np.asarray(classes).tolist()
-    out = np.full((len(d), len(labels.State)), -np.inf)
+    out = np.full((len(d), len(State)), -np.inf)
     if len(classes) == 2:  # one column: positive means classes[1]
         d = d.reshape(len(d), -1)[:, 0]
         out[:, classes[0]], out[:, classes[1]] = -d, d
@@ -149,15 +156,15 @@ class LearnedModel:
         warn, crit = self.state_scores(X)
         states = np.where(
             crit > self.operating_point["critical"],
-            labels.State.COLLAPSE_IMMINENT,
-            np.where(warn > self.operating_point["warning"], labels.State.DAMAGED, 0),
+            State.COLLAPSE_IMMINENT,
+            np.where(warn > self.operating_point["warning"], State.DAMAGED, 0),
         ).astype(np.int64)
         if gate_open is not None and self.gate != "none":
             states = np.where(np.asarray(gate_open, dtype=bool), states, 0).astype(np.int64)
         return states, warn, crit
 
     def predict(self, X: npt.ArrayLike) -> npt.NDArray[np.int64]:
-        """Damage states (:class:`~gprwarn.learn.labels.State` values) of input rows (argmax)."""
+        """Damage states (:class:`~gprwarn.learn.State` values) of input rows (argmax)."""
         return np.asarray(self.estimator.predict(np.atleast_2d(X)), dtype=np.int64)
 
     def decision_function(self, X: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -215,13 +222,6 @@ class RBFPredictor:
 
 
 # ---------------------------------------------------------------- the file
-
-
-def checksum(document: dict[str, Any]) -> str:
-    """``sha256:<hex>`` of the canonical JSON of ``document`` less its ``checksum``."""
-    body = {k: v for k, v in document.items() if k != "checksum"}
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()
 
 
 def pack(value: Any) -> Any:
@@ -339,7 +339,7 @@ def read_model(path: str | os.PathLike[str]) -> LearnedModel:
         raise LearnedModelError(
             file, "lssvm.fitted.n_features_in_", f"must be {len(INPUT_NAMES)} (one per input)"
         )
-    known = {s.value for s in labels.State}
+    known = {s.value for s in State}
     if not set(estimator.classes_.tolist()) <= known:
         raise LearnedModelError(
             file, "lssvm.fitted.classes_", f"must be states among {sorted(known)}"

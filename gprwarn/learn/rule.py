@@ -15,13 +15,13 @@ It can therefore never raise a quiet site whose hole stays within what
 measurement noise gives, and where the hole has left the band it decides
 between WARNING and CRITICAL (and may leave the epoch to the core rules).
 
-Wiring: the rule engine builds this rule for a site whose
-``WarningSettings.extra["model"]`` names a model file, or ``"default"`` for the
-shipped one. ``gprwarn ingest`` stores ``"default"`` for a new site unless
-told ``--model none`` or ``--model FILE``: the shipped model is on by default
-(held out: 0 false alarms on 696 quiet epochs, 97 % of collapse-imminent
-epochs CRITICAL, docs/EVALUATION.md). ``WarningSettings()`` in the Python API
-has no model: the core rules alone.
+Wiring: the site pipeline (:func:`gprwarn.site.assess.site_rules`) adds
+this rule to the core's for a site whose ``WarningSettings.extra["model"]``
+names a model file, or ``"default"`` for the shipped one. ``gprwarn ingest``
+stores ``"default"`` for a new site unless told ``--model none`` or
+``--model FILE``: the shipped model is on by default (docs/EVALUATION.md gives
+its held-out figures). ``WarningSettings()`` in the Python API has no model:
+the core rules alone.
 """
 
 from __future__ import annotations
@@ -33,12 +33,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gprwarn.core import Finding, Level, Observation, Reference, Rule
+from gprwarn.exceptions import LearnedModelError
 from gprwarn.learn.inputs import epoch_inputs, gate_open
-from gprwarn.rules import Finding, Level, Observation, Reference
+from gprwarn.learn.predict import State, read_model
 
 #: State value -> level it raises (None: the rule has nothing to say).
-STATE_LEVELS: dict[int, Level | None] = {0: None, 1: Level.WARNING, 2: Level.CRITICAL}
-_STATE_LABELS = {0: "stable", 1: "damaged", 2: "collapse imminent"}
+STATE_LEVELS: dict[int, Level | None] = {
+    State.STABLE: None,
+    State.DAMAGED: Level.WARNING,
+    State.COLLAPSE_IMMINENT: Level.CRITICAL,
+}
 
 #: ``WarningSettings.extra["model"]`` values that turn the learned rule off.
 OFF = ("none", "off", "")
@@ -52,7 +57,7 @@ def default_model_path() -> Path:
 
 
 @dataclass(frozen=True, eq=False)
-class LearnedRule:
+class LearnedRule(Rule):
     """Raises the level of the damage state a learned model predicts for an epoch.
 
     Parameters
@@ -97,7 +102,7 @@ class LearnedRule:
         return Finding(
             self.name,
             level,
-            f"learned model predicts '{_STATE_LABELS[state]}' "
+            f"learned model predicts '{State(state).label}' "
             f"({key} score {score:.2f} > {threshold:.2f}"
             f"{', ' + self.source if self.source else ''})",
             score,
@@ -110,8 +115,6 @@ _CACHE: dict[tuple[str, int, int], Any] = {}
 
 def load_rule(path: str | os.PathLike[str]) -> LearnedRule:
     """A rule for the model file at ``path`` (loaded once per file version per process)."""
-    from gprwarn.learn.predict import LearnedModelError, read_model
-
     p = Path(path)
     try:
         stat = p.stat()
@@ -124,18 +127,41 @@ def load_rule(path: str | os.PathLike[str]) -> LearnedRule:
     return LearnedRule(_CACHE[key], source=p.name)
 
 
-def learned_rule_factory(settings: Any) -> LearnedRule | None:
-    """The learned rule of a site, for the rule engine.
+def rule_for(chosen: object) -> LearnedRule | None:
+    """The learned rule a model setting names: a model file's path, ``"default"`` for the
+    shipped model, or None (or ``"none"``) for no learned rule.
 
-    Reads ``settings.extra.get("model")``: a model file's path, ``"default"``
-    for the shipped model, or nothing (or ``"none"``) for no learned rule. A
-    model that cannot be loaded raises (the error names the file, the field
-    and the rule): a site told to use a model must not silently run without it.
+    A model that cannot be loaded raises :class:`LearnedModelError` (naming the
+    file, the field and the rule): a site told to use a model must not silently
+    run without it.
     """
-    extra = getattr(settings, "extra", None) or {}
-    chosen = extra.get("model")
     if chosen is None or str(chosen).strip().lower() in OFF:
         return None
     if str(chosen).strip().lower() == DEFAULT:
         return load_rule(default_model_path())
-    return load_rule(chosen)
+    return load_rule(str(chosen))
+
+
+def learned_rule_factory(settings: Any) -> LearnedRule | None:
+    """The learned rule of a site, from its ``settings.extra.get("model")`` (:func:`rule_for`)."""
+    extra = getattr(settings, "extra", None) or {}
+    return rule_for(extra.get("model"))
+
+
+def model_setting(choice: str) -> str:
+    """The stored form of a ``--model`` choice, its model loaded once to check it.
+
+    ``"none"`` for the rules alone, :data:`DEFAULT` for the shipped model,
+    else the model file's absolute path (cron runs from anywhere).
+
+    Raises
+    ------
+    LearnedModelError
+        When the model cannot be loaded: a bad model fails before any file.
+    """
+    choice = choice.strip()
+    if choice.lower() in OFF:
+        return "none"
+    setting = DEFAULT if choice.lower() == DEFAULT else str(Path(choice).resolve())
+    rule_for(setting)
+    return setting

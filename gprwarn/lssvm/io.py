@@ -18,20 +18,17 @@ each refusal is a :class:`ModelFileError` naming the file, the field and the rul
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-import tempfile
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gprwarn.exceptions import ModelFileError
 from gprwarn.lssvm._base import KERNELS
 from gprwarn.lssvm.classifier import LSSVMClassifier
 from gprwarn.lssvm.cv import LSSVMClassifierCV, LSSVMRegressorCV
 from gprwarn.lssvm.regressor import LSSVMRegressor
-from gprwarn.plainfile import PlainFileError, read_json_object
+from gprwarn.plainfile import checksum, read_json_object, write_json_object
 
 FORMAT = "gprwarn.lssvm"
 FORMAT_VERSION = 1
@@ -42,13 +39,8 @@ _ESTIMATORS: dict[str, type] = {
 }
 
 
-class ModelFileError(PlainFileError):
-    """A model file is malformed, tampered with, truncated or of another version."""
-
-
-def _canonical(document: dict[str, Any]) -> bytes:
-    body = {k: document[k] for k in ("format", "format_version", "estimator", "params", "fitted")}
-    return json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+#: The fields the checksum covers (a file's other fields are ignored).
+_CHECKED = ("format", "format_version", "estimator", "params", "fitted")
 
 
 def _plain(value: Any) -> Any:
@@ -72,9 +64,20 @@ def save_model(model: Any, path: str | os.PathLike[str]) -> None:
 
     Raises
     ------
+    TypeError, ValueError
+        As :func:`model_document`.
+    """
+    write_json_object(path, model_document(model))
+
+
+def model_document(model: Any) -> dict[str, Any]:
+    """The model file's JSON document of a fitted LS-SVM estimator, checksummed.
+
+    Raises
+    ------
     TypeError
-        When the model is not one of those, or its kernel is a callable
-        (code cannot be stored as plain data).
+        When the model is not one of gprwarn's LS-SVM estimators, or its kernel
+        is a callable (code cannot be stored as plain data).
     ValueError
         When the model is not fitted or holds a non-finite value.
     """
@@ -101,19 +104,10 @@ def save_model(model: Any, path: str | os.PathLike[str]) -> None:
         "fitted": fitted,
     }
     try:
-        canonical = _canonical(document)
+        document["checksum"] = checksum(document, _CHECKED)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} holds a value that is not plain finite data: {exc}") from None
-    document["checksum"] = "sha256:" + hashlib.sha256(canonical).hexdigest()
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w") as out:
-            json.dump(document, out, allow_nan=False, separators=(",", ":"))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    return document
 
 
 def load_model(path: str | os.PathLike[str]) -> Any:
@@ -129,8 +123,14 @@ def load_model(path: str | os.PathLike[str]) -> Any:
         When the file is missing, not JSON, of another format or version,
         does not match its checksum, or has a missing or malformed field.
     """
-    file = str(path)
-    document = read_json_object(path, ModelFileError)
+    return model_from_document(read_json_object(path, ModelFileError), str(path))
+
+
+def model_from_document(document: dict[str, Any], file: str) -> Any:
+    """The fitted estimator a model file's document holds, after every check of :func:`load_model`.
+
+    ``file`` names the document's origin in errors.
+    """
     for key in ("format", "format_version", "estimator", "params", "fitted", "checksum"):
         if key not in document:
             raise ModelFileError(file, key, "is missing")
@@ -144,10 +144,9 @@ def load_model(path: str | os.PathLike[str]) -> Any:
             file, "format_version", f"is {version}; this gprwarn reads version {FORMAT_VERSION}"
         )
     try:
-        canonical = _canonical(document)
+        expected = checksum(document, _CHECKED)
     except ValueError:
         raise ModelFileError(file, "fitted", "holds a non-finite number") from None
-    expected = "sha256:" + hashlib.sha256(canonical).hexdigest()
     if document["checksum"] != expected:
         raise ModelFileError(
             file, "checksum", "does not match the content (the file was edited or corrupted)"

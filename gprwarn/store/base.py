@@ -12,12 +12,10 @@ This module imports only the standard library (numpy only for type checking):
 
 from __future__ import annotations
 
-import os
 from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -102,10 +100,6 @@ class Assessment:
     time_ns: int
     level: int
     findings: list[dict[str, Any]]
-
-
-class StoreError(RuntimeError):
-    """The store cannot be opened or used (wrong schema version, unwritable path...)."""
 
 
 class Store(ABC):
@@ -200,42 +194,3 @@ class Store(ABC):
             site = self.get_site(site_id)
             if site is not None:
                 yield site
-
-
-def default_db_path() -> Path:
-    """Where the store lives when neither ``--db`` nor ``GPRWARN_DB`` is given.
-
-    ``$XDG_DATA_HOME/gprwarn/gprwarn.sqlite``, falling back to
-    ``~/.local/share/gprwarn/gprwarn.sqlite`` (the XDG base directory default).
-    """
-    data_home = os.environ.get("XDG_DATA_HOME")
-    # XDG: a relative path is invalid and must be ignored.
-    base = Path(data_home) if data_home and os.path.isabs(data_home) else None
-    if base is None:
-        base = Path.home() / ".local" / "share"
-    return base / "gprwarn" / "gprwarn.sqlite"
-
-
-def resolve_db_path(db: str | os.PathLike[str] | None = None) -> Path:
-    """``db`` if given, else ``$GPRWARN_DB``, else :func:`default_db_path`."""
-    if db:
-        return Path(db)
-    env = os.environ.get("GPRWARN_DB")
-    if env:
-        return Path(env)
-    return default_db_path()
-
-
-def open_store(db: str | os.PathLike[str] | None = None, *, create: bool = True) -> Store:
-    """Open the store at ``db`` (resolved by :func:`resolve_db_path`).
-
-    Parameters
-    ----------
-    create
-        Create the file (and its directory) when missing. Read-only commands
-        pass False, so that ``status`` on a fresh machine does not leave an
-        empty database behind.
-    """
-    from gprwarn.store.sqlite import SQLiteStore
-
-    return SQLiteStore(resolve_db_path(db), create=create)

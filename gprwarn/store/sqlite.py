@@ -33,13 +33,13 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gprwarn.exceptions import StoreError
 from gprwarn.store.base import (
     Assessment,
     EpochRecord,
     EpochSummary,
     SiteRecord,
     Store,
-    StoreError,
 )
 
 try:

@@ -1,4 +1,8 @@
-"""Ingest survey files into the store: validate, region, barcodes, features, warning, store.
+"""Ingest survey files into the store: files, transactions and processes.
+
+A file is read and checked (:mod:`gprwarn.survey`), its site's records are
+computed (:mod:`gprwarn.site.records`), and they are stored and assessed
+(:mod:`gprwarn.site.assess`) in one transaction.
 
 One file is one write transaction: it is stored whole or not at all. The heavy
 work (reading the netCDF file, barcodes, features) happens before the
@@ -17,7 +21,6 @@ from __future__ import annotations
 
 import glob
 import hashlib
-import math
 import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -25,27 +28,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
-from gprwarn.plainfile import PlainFileError
-from gprwarn.rules import (
-    SAME_BLOCKS_DROP_STD,
-    SAME_BLOCKS_REFERENCE,
-    Level,
-    Observation,
-    Reference,
-    WarningSettings,
-    build_rules,
-    drop_band,
-    estimate_drop_std,
-    estimate_noise_band,
-    evaluate,
-    hold,
-    lookback,
-    observe,
-    relative_drop,
-)
-from gprwarn.store import Assessment, EpochRecord, SiteRecord, Store, open_store
+from gprwarn.core import WarningSettings
+from gprwarn.exceptions import PlainFileError, SurveyError
+from gprwarn.site.assess import reevaluate
+from gprwarn.site.records import epoch_record, new_site
+from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db_path
+from gprwarn.survey import read_survey
 
 #: What ``ingest`` did with one file.
 STORED, UNCHANGED, REJECTED = "stored", "unchanged", "rejected"
@@ -138,174 +127,6 @@ def file_hash(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-# ---------------------------------------------------------------- the site
-
-
-def reference_index(survey: Any) -> int:
-    """The epoch a new site is referred to: event 0 if the file has one, else its earliest."""
-    if survey.events is not None:
-        zero = np.nonzero(survey.events == 0)[0]
-        if zero.size:
-            return int(zero[np.argmin(survey.times[zero])])
-    return int(np.argmin(survey.times))
-
-
-def _opening_center(survey: Any, positions: npt.NDArray[np.float64]) -> Any:
-    if survey.opening is None:
-        return None
-    center = survey.opening.center
-    if positions.shape[1] == 3:
-        # The opening is given in plan (x, y); centre it at the blocks' mean height.
-        center = np.r_[center, np.nanmean(positions[:, 2])]
-    return center
-
-
-def new_site(survey: Any, settings: WarningSettings) -> SiteRecord:
-    """Choose the reference epoch, the region and the noise band of a site seen first here."""
-    from gprwarn.topology import barcodes, features, region_cloud, select_region
-
-    index = reference_index(survey)
-    positions = survey.positions[index]
-    detected = int(np.isfinite(positions).all(axis=1).sum())
-    k = min(settings.region_size, detected)
-    region_ids = np.asarray(
-        select_region(positions, survey.block_ids, center=_opening_center(survey, positions), k=k),
-        dtype=np.int64,
-    )
-    cloud, _ = region_cloud(positions, survey.block_ids, region_ids)
-    reference_features = features(barcodes(cloud, maxdim=1))
-    sigma = survey.uncertainty(index)
-    band = None
-    if sigma is not None and sigma > 0:
-        band = estimate_noise_band(
-            cloud, sigma, band_z=settings.band_z, samples=settings.noise_samples
-        )
-    reference = Reference(
-        time_ns=int(survey.times[index].astype("datetime64[ns]").astype(np.int64)),
-        h1_longest_length=float(reference_features["h1_longest_length"]),
-        h1_count=float(reference_features["h1_count"]),
-        sigma=sigma,
-        n_region=len(region_ids),
-        band=band,
-        long_threshold=float(reference_features["long_threshold"]),
-        filter_value=float(reference_features["filter_value"]),
-        region_positions=_region_positions(positions, survey.block_ids, region_ids).tolist(),
-    )
-    return SiteRecord(
-        site_id=survey.site_id,
-        reference_ns=reference.time_ns,
-        region_ids=region_ids,
-        reference=reference.to_dict(),
-        settings=settings.to_dict(),
-    )
-
-
-def _region_positions(
-    positions: npt.NDArray[np.float64],
-    block_ids: npt.NDArray[np.int64],
-    region_ids: npt.NDArray[np.int64],
-) -> npt.NDArray[np.float64]:
-    """The region's positions in region order, NaN for blocks absent from the file."""
-    order = np.argsort(block_ids)
-    where = np.searchsorted(block_ids[order], region_ids)
-    where = np.clip(where, 0, len(block_ids) - 1)
-    found = block_ids[order][where] == region_ids
-    out = np.full((len(region_ids), positions.shape[1]), np.nan)
-    out[found] = positions[order][where[found]]
-    return out
-
-
-def _same_blocks(
-    reference_positions: npt.NDArray[np.float64], region_positions: npt.NDArray[np.float64]
-) -> npt.NDArray[np.float64]:
-    """The reference's region blocks that this epoch detected too."""
-    detected = np.isfinite(region_positions).all(axis=1)
-    detected &= np.isfinite(reference_positions).all(axis=1)
-    return reference_positions[detected]
-
-
-def _epoch_record(
-    survey: Any, index: int, site: SiteRecord, digest: str, source: str, content_hash: str
-) -> EpochRecord:
-    from gprwarn.topology import barcodes, features, region_cloud
-
-    positions = survey.positions[index]
-    cloud, n_missing = region_cloud(positions, survey.block_ids, site.region_ids)
-    diagrams = barcodes(cloud, maxdim=1) if len(cloud) else [np.empty((0, 2))] * 2
-    reference = site.reference
-    thresholds = {
-        "long_threshold": reference.get("long_threshold"),
-        "filter_value": reference.get("filter_value"),
-    }
-    feats = features(diagrams, **thresholds) if len(cloud) else {}
-    region_positions = _region_positions(positions, survey.block_ids, site.region_ids)
-    if n_missing and len(cloud) and reference.get("region_positions") is not None:
-        same_blocks = _same_blocks(
-            np.asarray(reference["region_positions"], dtype=np.float64), region_positions
-        )
-        length_ref = float(features(barcodes(same_blocks))["h1_longest_length"])
-        feats[SAME_BLOCKS_REFERENCE] = length_ref
-        # The band on the detected blocks can only widen the site's band, so it is
-        # estimated (32 barcodes, about 40 ms) only where the rules would find the drop
-        # outside the site's band: a drop inside it stays inside.
-        ref = Reference.from_dict(reference)
-        obs = Observation(0, feats, survey.uncertainty(index), n_missing, len(site.region_ids))
-        bounds = drop_band(ref, obs)
-        holed = math.isfinite(length_ref) and length_ref > 0  # the same blocks ring a hole
-        if holed and bounds is not None and ref.band.sigma > 0 and len(same_blocks) >= 3:
-            if not bounds[0] <= relative_drop(ref, obs) <= bounds[1]:
-                feats[SAME_BLOCKS_DROP_STD] = estimate_drop_std(same_blocks, ref.band.sigma)
-    truth = {}
-    for name, values in survey.truth.items():
-        values = np.asarray(values)
-        if values.ndim == 1 and values.dtype.kind in "iufb":
-            truth[name] = float(values[index])
-    return EpochRecord(
-        site_id=survey.site_id,
-        time_ns=int(survey.times[index].astype("datetime64[ns]").astype(np.int64)),
-        digest=digest,
-        source=source,
-        file_hash=content_hash,
-        event=None if survey.events is None else int(survey.events[index]),
-        sigma=survey.uncertainty(index),
-        region_positions=region_positions,
-        n_missing=int(n_missing),
-        diagrams=[np.asarray(d, dtype=np.float64) for d in diagrams[:2]],
-        features={k: float(v) for k, v in feats.items()},
-        truth=truth,
-    )
-
-
-# ---------------------------------------------------------------- warnings
-
-
-def reevaluate(store: Store, site: SiteRecord, since_ns: int | None = None) -> int:
-    """Re-evaluate the warnings of a site's epochs at or after ``since_ns``, in time order.
-
-    Reads only the stored features (no file, no barcode). Returns how many
-    epochs were evaluated. Must run inside a transaction.
-    """
-    settings = WarningSettings.from_dict(site.settings)
-    rules = build_rules(settings)
-    reference = Reference.from_dict(site.reference)
-    # At least one epoch back: a level may be held over from the previous epoch.
-    back = max(lookback(rules), 1)
-    summaries = store.summaries(site.site_id, since_ns=since_ns, lookback=back)
-    history = [observe(s) for s in summaries]
-    assessments = []
-    previous: Level | None = None
-    for index, summary in enumerate(summaries):
-        if since_ns is not None and summary.time_ns < since_ns:
-            previous = Level(summary.level)
-            continue
-        verdict = hold(evaluate(rules, reference, history, index), previous)
-        findings = [f.to_dict() for f in verdict.findings]
-        assessments.append(Assessment(summary.time_ns, int(verdict.level), findings))
-        previous = verdict.level
-    store.set_assessments(site.site_id, assessments)
-    return len(assessments)
-
-
 # ---------------------------------------------------------------- one file
 
 
@@ -332,8 +153,6 @@ def ingest_file(
         ``"deferred"`` instead. A parallel batch uses it so that the site's
         reference is its event-0 epoch whichever worker finishes first.
     """
-    from gprwarn.survey import SurveyError, read_survey
-
     name = os.fspath(path)
     settings = settings or WarningSettings()
     try:
@@ -365,9 +184,7 @@ def ingest_file(
             else:
                 _refuse_an_older_baseline(survey, site, times, name)
             todo = _plan(store, survey, site, times, digests, name, replace)
-            records = [
-                _epoch_record(survey, i, site, digests[i], name, content_hash) for i in todo
-            ]
+            records = [epoch_record(survey, i, site, digests[i], name, content_hash) for i in todo]
             try:
                 return _commit(
                     store,
@@ -500,7 +317,7 @@ def _commit(
 
 # ---------------------------------------------------------------- a batch
 
-_PRELOAD = ("gprwarn.ingest", "gprwarn.survey", "gprwarn.topology", "xarray", "netCDF4")
+_PRELOAD = ("gprwarn.site.ingest", "gprwarn.survey", "gprwarn.topology", "xarray", "netCDF4")
 _BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 _WORKER_STORE: Store | None = None
 _WORKER_OPTIONS: dict[str, Any] = {}
@@ -544,8 +361,6 @@ def ingest_paths(
     list of FileResult
         In the order the files completed.
     """
-    from gprwarn.store import resolve_db_path
-
     files = expand_paths(paths)
     settings = settings or WarningSettings()
     results: list[FileResult] = []

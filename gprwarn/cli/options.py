@@ -1,0 +1,50 @@
+"""Options several commands share, declared once (as sqlite-utils does)."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import click
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+_DB_HELP = (
+    "The store (SQLite file). Default: $GPRWARN_DB, else "
+    "$XDG_DATA_HOME/gprwarn/gprwarn.sqlite (~/.local/share/gprwarn/gprwarn.sqlite)."
+)
+_DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?)\s*([smhdw]?)\s*$")
+_SECONDS = {"": 1, "s": 1, "m": 60, "h": 3600, "d": 86400, "w": 604800}
+
+
+def db_option(command: F) -> F:
+    """``--db PATH``: the store."""
+    return click.option("--db", type=click.Path(dir_okay=False), default=None, help=_DB_HELP)(
+        command
+    )
+
+
+def json_option(help: str) -> Callable[[F], F]:
+    """``--json`` (the ``as_json`` parameter), with what the command's JSON holds."""
+    return click.option("--json", "as_json", is_flag=True, help=help)
+
+
+def jobs_option(help: str = "Worker processes.") -> Callable[[F], F]:
+    """``-j/--jobs N``: worker processes, at least 1."""
+    return click.option(
+        "-j",
+        "--jobs",
+        type=click.IntRange(min=1),
+        default=1,
+        show_default=True,
+        help=help,
+    )
+
+
+def parse_duration(text: str) -> float:
+    """Seconds in ``"90"``, ``"90s"``, ``"15m"``, ``"36h"``, ``"2d"`` or ``"1w"``."""
+    match = _DURATION.match(text)
+    if not match:
+        raise click.BadParameter(f"{text!r} is not a duration such as 90s, 15m, 36h, 2d or 1w")
+    return float(match.group(1)) * _SECONDS[match.group(2)]

@@ -1,0 +1,66 @@
+"""The warning core: levels, the stored state, the rules and their engine (stdlib only).
+
+``gprwarn status`` reads levels through this package on every cron run, so
+nothing here imports numpy or anything outside the standard library.
+"""
+
+from gprwarn.core.levels import Finding, Level, Verdict, reason_of, severity, worst
+from gprwarn.core.rules import (
+    CoverageRule,
+    H1DropRule,
+    H1TrendRule,
+    HoleCountRule,
+    Rule,
+    RuleFactory,
+    StaleRule,
+    build_rules,
+    evaluate,
+    hold,
+    lookback,
+    register_rule,
+    unregister_rule,
+)
+from gprwarn.core.state import (
+    SAME_BLOCKS_DROP_STD,
+    SAME_BLOCKS_REFERENCE,
+    NoiseBand,
+    Observation,
+    Reference,
+    WarningSettings,
+    drop_band,
+    observe,
+    reference_length,
+    relative_drop,
+)
+
+__all__ = [
+    "SAME_BLOCKS_DROP_STD",
+    "SAME_BLOCKS_REFERENCE",
+    "CoverageRule",
+    "Finding",
+    "H1DropRule",
+    "H1TrendRule",
+    "HoleCountRule",
+    "Level",
+    "NoiseBand",
+    "Observation",
+    "Reference",
+    "Rule",
+    "RuleFactory",
+    "StaleRule",
+    "Verdict",
+    "WarningSettings",
+    "build_rules",
+    "drop_band",
+    "evaluate",
+    "hold",
+    "lookback",
+    "observe",
+    "reason_of",
+    "reference_length",
+    "register_rule",
+    "relative_drop",
+    "severity",
+    "unregister_rule",
+    "worst",
+]

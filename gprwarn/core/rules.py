@@ -1,0 +1,305 @@
+"""The warning rules, their registry and the engine that applies them to a site's history.
+
+An epoch's level is the worst level any rule raises for it; each raised level
+carries the rule that raised it and why (a :class:`~gprwarn.core.levels.Finding`).
+Rules see the site's :class:`~gprwarn.core.state.Reference` and the site's
+history of epochs in time order, so a rule may look back (the trend rule
+does). A new rule implements :class:`Rule` and joins every site's evaluation
+through :func:`register_rule`; the learned model joins a site's rules in the
+site pipeline (:func:`gprwarn.site.assess.site_rules`), which is the layer that
+knows about models.
+
+The study's criterion, made robust (docs/MONITORING.md explains the numbers):
+
+``h1_drop``
+    The relative drop ``d = (L_ref - L) / L_ref`` of the longest H1 bar (the
+    tunnel's own hole) against the reference epoch. WARNING when ``d`` leaves
+    the band that measurement noise alone would produce; CRITICAL when it is
+    ``critical_factor`` times beyond it.
+``h1_trend``
+    CRITICAL when the drop has been beyond the noise band for
+    ``trend_epochs`` consecutive epochs and grew at every one of them: the
+    study's "after the boundary, damage accelerates".
+``h1_count``
+    WARNING when the number of H1 bars exceeds what noise gives on the
+    reference by more than ``count_margin`` (loosened rock opens holes).
+``coverage``
+    UNKNOWN when too many region blocks were not detected to trust the rest.
+``stale``
+    UNKNOWN in ``status`` when the latest survey is older than allowed
+    (:class:`StaleRule`, judged against the clock, not the history).
+
+The noise band is estimated from the survey's ``position_sigma`` by perturbing
+the reference region (:func:`gprwarn.noise.estimate_noise_band`), never a fixed
+number.
+
+Standard library only: ``gprwarn status`` reads levels through this package.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from gprwarn.core.levels import Finding, Level, Verdict, severity, worst
+from gprwarn.core.state import (
+    Observation,
+    Reference,
+    WarningSettings,
+    drop_band,
+    relative_drop,
+)
+
+
+class Rule(ABC):
+    """One warning rule.
+
+    ``name`` is what its findings are called. ``lookback`` is how many epochs
+    before the evaluated one the rule reads; the engine loads at least that
+    many when it re-evaluates a tail of history.
+    """
+
+    @property
+    @abstractmethod
+    def name(self) -> str:
+        """What the rule's findings are called."""
+
+    @property
+    def lookback(self) -> int:
+        return 0
+
+    @abstractmethod
+    def evaluate(
+        self, reference: Reference, history: Sequence[Observation], index: int
+    ) -> Finding | None:
+        """The finding for ``history[index]``, or None when the rule has nothing to say."""
+
+
+@dataclass(frozen=True)
+class CoverageRule(Rule):
+    """UNKNOWN when too few region blocks were detected for the barcode to mean anything."""
+
+    max_missing_fraction: float = 0.25
+    name: str = "coverage"
+
+    def evaluate(
+        self, reference: Reference, history: Sequence[Observation], index: int
+    ) -> Finding | None:
+        obs = history[index]
+        fraction = obs.n_missing / max(obs.n_region, 1)
+        if fraction > self.max_missing_fraction or obs.n_region - obs.n_missing < 3:
+            return Finding(
+                self.name,
+                Level.UNKNOWN,
+                f"{obs.n_missing} of {obs.n_region} region blocks not detected "
+                f"(more than {self.max_missing_fraction:.0%})",
+                fraction,
+                self.max_missing_fraction,
+            )
+        return None
+
+
+@dataclass(frozen=True)
+class H1DropRule(Rule):
+    """The study's criterion: the longest H1 bar's drop against its noise band."""
+
+    critical_factor: float = 3.0
+    name: str = "h1_drop"
+
+    def evaluate(
+        self, reference: Reference, history: Sequence[Observation], index: int
+    ) -> Finding | None:
+        obs = history[index]
+        bounds = drop_band(reference, obs)
+        if bounds is None:
+            return Finding(
+                self.name,
+                Level.UNKNOWN,
+                "no position uncertainty (position_sigma or sigma) to estimate the noise band",
+            )
+        high = bounds[1]
+        drop = relative_drop(reference, obs)
+        critical = self.critical_factor * high
+        if drop > critical:
+            return Finding(
+                self.name,
+                Level.CRITICAL,
+                f"longest H1 bar dropped {drop:.2%}, more than {self.critical_factor:g}x "
+                f"its noise band ({high:.2%})",
+                drop,
+                critical,
+            )
+        if drop > high:
+            return Finding(
+                self.name,
+                Level.WARNING,
+                f"longest H1 bar dropped {drop:.2%}, beyond its noise band ({high:.2%})",
+                drop,
+                high,
+            )
+        return None
+
+
+@dataclass(frozen=True)
+class H1TrendRule(Rule):
+    """CRITICAL when the drop stayed beyond the band and grew for ``epochs`` epochs."""
+
+    epochs: int = 3
+    name: str = "h1_trend"
+
+    @property
+    def lookback(self) -> int:
+        return self.epochs - 1
+
+    def evaluate(
+        self, reference: Reference, history: Sequence[Observation], index: int
+    ) -> Finding | None:
+        if self.epochs < 2 or index + 1 < self.epochs:
+            return None
+        window = history[index + 1 - self.epochs : index + 1]
+        drops = [relative_drop(reference, obs) for obs in window]
+        bands = [drop_band(reference, obs) for obs in window]
+        if any(b is None for b in bands):
+            return None
+        beyond = all(d > b[1] for d, b in zip(drops, bands, strict=True))  # type: ignore[index]
+        growing = all(later > earlier for earlier, later in itertools.pairwise(drops))
+        if beyond and growing:
+            return Finding(
+                self.name,
+                Level.CRITICAL,
+                f"longest H1 bar beyond its noise band and dropping for {self.epochs} epochs "
+                f"({drops[0]:.2%} to {drops[-1]:.2%})",
+                drops[-1] - drops[0],
+                0.0,
+            )
+        return None
+
+
+@dataclass(frozen=True)
+class HoleCountRule(Rule):
+    """WARNING when there are more H1 bars than noise gives on the reference, by a margin."""
+
+    margin: float = 3.0
+    name: str = "h1_count"
+
+    def evaluate(
+        self, reference: Reference, history: Sequence[Observation], index: int
+    ) -> Finding | None:
+        if reference.band is None:
+            return None
+        count = float(history[index].features.get("h1_count", math.nan))
+        limit = reference.band.count_high + self.margin
+        if count > limit:
+            return Finding(
+                self.name,
+                Level.WARNING,
+                f"{count:g} H1 bars, more than noise gives ({reference.band.count_high:g}) "
+                f"plus {self.margin:g}",
+                count,
+                limit,
+            )
+        return None
+
+
+@dataclass(frozen=True)
+class StaleRule:
+    """UNKNOWN when a site's latest survey is older than ``max_age_s`` seconds.
+
+    Judged by ``status`` against the clock rather than by the engine against
+    the history, so it is not a :class:`Rule`: the stored levels stay what the
+    surveys gave, and the same store read later can say stale.
+    """
+
+    max_age_s: float
+    name: str = "stale"
+
+    def evaluate(self, age_s: float, level: Level) -> Finding | None:
+        """The finding for a latest epoch ``age_s`` old whose stored level is ``level``."""
+        if age_s <= self.max_age_s:
+            return None
+        return Finding(
+            self.name,
+            Level.UNKNOWN,
+            f"latest survey is {age_s / 86400:.1f} d old, older than "
+            f"{self.max_age_s / 86400:.3g} d (the level before was {level.name})",
+            age_s,
+            self.max_age_s,
+        )
+
+
+RuleFactory = Callable[[WarningSettings], "Rule | None"]
+
+_FACTORIES: dict[str, RuleFactory] = {
+    "coverage": lambda s: CoverageRule(s.max_missing_fraction),
+    "h1_drop": lambda s: H1DropRule(s.critical_factor),
+    "h1_trend": lambda s: H1TrendRule(s.trend_epochs),
+    "h1_count": lambda s: None if s.count_margin is None else HoleCountRule(s.count_margin),
+}
+
+
+def register_rule(name: str, factory: RuleFactory) -> None:
+    """Add a rule to every site's evaluation (a factory returning None opts out)."""
+    if name in _FACTORIES:
+        raise ValueError(f"a rule named {name!r} is already registered")
+    _FACTORIES[name] = factory
+
+
+def unregister_rule(name: str) -> None:
+    """Remove a rule added by :func:`register_rule`."""
+    _FACTORIES.pop(name)
+
+
+def build_rules(settings: WarningSettings) -> list[Rule]:
+    """The registered rules a site with these settings is evaluated by (no learned model)."""
+    rules = [factory(settings) for factory in _FACTORIES.values()]
+    return [r for r in rules if r is not None]
+
+
+def evaluate(
+    rules: Sequence[Rule], reference: Reference, history: Sequence[Observation], index: int
+) -> Verdict:
+    """The level of ``history[index]``.
+
+    A coverage finding (UNKNOWN) stops the other rules: a barcode of too few
+    blocks says nothing about the hole, in either direction.
+    """
+    findings: list[Finding] = []
+    for rule in rules:
+        finding = rule.evaluate(reference, history, index)
+        if finding is None:
+            continue
+        findings.append(finding)
+        if isinstance(rule, CoverageRule):
+            break
+    findings.sort(key=lambda f: -severity(f.level))
+    level = worst([f.level for f in findings])
+    return Verdict(level, tuple(findings))
+
+
+def hold(verdict: Verdict, previous: Level | None) -> Verdict:
+    """Keep a raised level through an epoch that cannot be evaluated.
+
+    A collapsing crown loses blocks from the survey (fallen, buried, out of
+    the radar's reach): an epoch too gappy to evaluate after a WARNING or
+    CRITICAL must not lower the alarm to UNKNOWN, which ranks below them. The
+    previous level is kept, with the coverage finding saying why.
+    """
+    gappy = verdict.level == Level.UNKNOWN and any(f.rule == "coverage" for f in verdict.findings)
+    if not gappy or previous not in (Level.WARNING, Level.CRITICAL):
+        return verdict
+    held = Finding(
+        "coverage",
+        previous,  # type: ignore[arg-type]
+        f"{verdict.findings[0].reason}; {previous.name} held from the last usable epoch",  # type: ignore[union-attr]
+        verdict.findings[0].value,
+        verdict.findings[0].threshold,
+    )
+    return Verdict(previous, (held,))  # type: ignore[arg-type]
+
+
+def lookback(rules: Sequence[Rule]) -> int:
+    """How many earlier epochs evaluating one epoch can read."""
+    return max((r.lookback for r in rules), default=0)

@@ -1,0 +1,219 @@
+"""The stored state the rules compare against, and the measures they read of it.
+
+A site's :class:`Reference` (its reference epoch's longest H1 bar, H1 count
+and noise band) and :class:`WarningSettings` are stored with the site as plain
+JSON; an epoch is seen by the rules as an :class:`Observation`. The relative
+drop of the longest H1 bar and its noise band at an epoch's uncertainty
+(:func:`relative_drop`, :func:`drop_band`) are what the rules, the learned
+model's inputs, ``status`` and the report all read.
+
+Standard library only: ``gprwarn status`` goes through this module on every
+cron run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the rules see of one epoch."""
+
+    time_ns: int
+    features: Mapping[str, float]
+    sigma: float | None
+    n_missing: int
+    n_region: int
+
+
+@dataclass(frozen=True)
+class NoiseBand:
+    """What measurement noise alone does to the reference region's barcode.
+
+    Estimated at ``sigma``; ``drop_low``/``drop_high`` bound the relative drop
+    of the longest H1 bar, ``count_high`` the number of H1 bars.
+    ``drop_mean`` is the perturbed samples' mean drop (a bias of adding noise to
+    noise, recorded, not used).
+    """
+
+    sigma: float
+    drop_mean: float
+    drop_std: float
+    drop_low: float
+    drop_high: float
+    count_mean: float
+    count_std: float
+    count_high: float
+    samples: int
+
+    def drop_bounds(self, sigma: float | None) -> tuple[float, float]:
+        """The band at another uncertainty, scaled linearly in sigma.
+
+        For perturbations small against the block spacing the bar ends move
+        linearly with the positions, so the band's width does too.
+        """
+        if sigma is None or self.sigma <= 0:
+            return self.drop_low, self.drop_high
+        ratio = sigma / self.sigma
+        return self.drop_low * ratio, self.drop_high * ratio
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The reference epoch as the rules compare against it."""
+
+    time_ns: int
+    h1_longest_length: float
+    h1_count: float
+    sigma: float | None
+    n_region: int
+    band: NoiseBand | None
+    #: Thresholds of features 9-12, fixed on the reference so epochs are comparable.
+    long_threshold: float | None = None
+    filter_value: float | None = None
+    #: The region's reference positions in region order, so an epoch that misses
+    #: blocks can be compared with the reference on the same blocks.
+    region_positions: list[list[float]] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Reference:
+        band = data.get("band")
+        return cls(
+            time_ns=int(data["time_ns"]),
+            h1_longest_length=float(data["h1_longest_length"]),
+            h1_count=float(data["h1_count"]),
+            sigma=None if data.get("sigma") is None else float(data["sigma"]),
+            n_region=int(data["n_region"]),
+            band=None if band is None else NoiseBand(**band),
+            long_threshold=data.get("long_threshold"),
+            filter_value=data.get("filter_value"),
+            region_positions=data.get("region_positions"),
+        )
+
+
+@dataclass(frozen=True)
+class WarningSettings:
+    """The warning thresholds of a site (docs/MONITORING.md gives the reasons).
+
+    Attributes
+    ----------
+    band_z
+        Half-width of the noise band in standard deviations of the perturbed
+        drop. 4 keeps the false-alarm chance of a Gaussian drop below 1 in
+        15,000 per epoch, so about 1 in 300 over a 50-epoch quiet site.
+    critical_factor
+        CRITICAL when the drop exceeds this many times the band's upper edge.
+    trend_epochs
+        CRITICAL when the drop was beyond the band and grew over this many
+        consecutive epochs.
+    count_margin
+        WARNING when the H1 count exceeds the noise band's upper count by more
+        than this many bars; None disables the rule.
+    max_missing_fraction
+        UNKNOWN when more than this fraction of the region's blocks is missing.
+    noise_samples
+        Perturbations of the reference used to estimate the noise band.
+    region_size
+        Blocks in the region of interest (the study's 42).
+    stale_after_s
+        ``status`` says UNKNOWN when the latest epoch is older than this many
+        seconds; None means never stale.
+    """
+
+    band_z: float = 4.0
+    critical_factor: float = 3.0
+    trend_epochs: int = 3
+    count_margin: float | None = None
+    max_missing_fraction: float = 0.25
+    noise_samples: int = 64
+    region_size: int = 42
+    stale_after_s: float | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> WarningSettings:
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown warning settings: {', '.join(sorted(unknown))}")
+        return cls(**data)
+
+
+#: Per-epoch feature: the reference's longest H1 bar on the blocks detected in that epoch.
+SAME_BLOCKS_REFERENCE = "reference_h1_longest_length"
+#: Per-epoch feature: the noise band's standard deviation of the relative drop,
+#: estimated again on the blocks detected in that epoch (at the band's sigma).
+SAME_BLOCKS_DROP_STD = "reference_h1_drop_std"
+
+
+def reference_length(reference: Reference, observation: Observation) -> float:
+    """The longest H1 bar of the reference, on the blocks this epoch detected.
+
+    An undetected block changes the barcode by far more than position noise
+    (one missing block of a 42-block ring moves the longest H1 bar by tens of
+    per cent), so an epoch is compared with the reference cloud less the same
+    blocks. Ingest computes that length when blocks are missing; otherwise the
+    whole reference applies.
+    """
+    same_blocks = float(observation.features.get(SAME_BLOCKS_REFERENCE, math.nan))
+    if math.isfinite(same_blocks) and same_blocks > 0:
+        return same_blocks
+    return reference.h1_longest_length
+
+
+def relative_drop(reference: Reference, observation: Observation) -> float:
+    """``(L_ref - L) / L_ref`` of the longest H1 bar; positive when the hole shrinks.
+
+    ``L_ref`` is the reference on the same blocks (:func:`reference_length`).
+    """
+    length = float(observation.features.get("h1_longest_length", math.nan))
+    if not math.isfinite(length):
+        length = 0.0  # no finite H1 bar left: the hole has closed
+    length_ref = reference_length(reference, observation)
+    return (length_ref - length) / length_ref
+
+
+def observe(epoch: Any) -> Observation:
+    """What the rules see of a stored epoch (an ``EpochSummary`` or an ``EpochRecord``)."""
+    n_region = getattr(epoch, "n_region", None)
+    if n_region is None:
+        n_region = len(epoch.region_positions)
+    return Observation(
+        time_ns=epoch.time_ns,
+        features=epoch.features,
+        sigma=epoch.sigma,
+        n_missing=epoch.n_missing,
+        n_region=int(n_region),
+    )
+
+
+def drop_band(reference: Reference, observation: Observation) -> tuple[float, float] | None:
+    """The noise band of the relative drop at this epoch's uncertainty, or None if unknown.
+
+    For an epoch that missed region blocks the band is the reference's or the
+    one estimated on the detected blocks (:data:`SAME_BLOCKS_DROP_STD`),
+    whichever is wider: without a boundary block the hole is held by fewer
+    blocks and noise moves its bar more (up to twice as much, measured), and
+    the narrower reference band raised WARNINGs on quiet sites that missed a
+    tenth of their blocks.
+    """
+    band = reference.band
+    if band is None:
+        return None
+    sigma = observation.sigma if observation.sigma is not None else reference.sigma
+    low, high = band.drop_bounds(sigma)
+    same_blocks = float(observation.features.get(SAME_BLOCKS_DROP_STD, math.nan))
+    if math.isfinite(same_blocks) and band.drop_std > 0 and same_blocks > band.drop_std:
+        widen = same_blocks / band.drop_std
+        low, high = low * widen, high * widen
+    return low, high

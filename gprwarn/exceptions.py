@@ -1,0 +1,62 @@
+"""Every error gprwarn raises on purpose, in one place (standard library only).
+
+Each says what a person needs to act: the file, the field and the rule for a
+bad file; the store for a store that cannot be used. The command line turns
+them into one line and a non-zero exit, never a traceback. Importing this
+module costs nothing, so a command can catch any of them without loading the
+module that raises it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class PlainFileError(ValueError):
+    """A plain-data file (a model file) is unreadable, malformed or tampered with.
+
+    Parameters
+    ----------
+    file
+        The file's path, as given.
+    field
+        The field that breaks a rule (``"(file)"`` for the file as a whole).
+    rule
+        What is wrong.
+    """
+
+    def __init__(self, file: str, field: str, rule: str):
+        self.file, self.field, self.rule = file, field, rule
+        super().__init__(f"{file}: {field}: {rule}")
+
+
+class ModelFileError(PlainFileError):
+    """An LS-SVM model file is malformed, tampered with, truncated or of another version."""
+
+
+class LearnedModelError(PlainFileError):
+    """A learned model file is malformed, edited, or made for other inputs."""
+
+
+class SurveyError(ValueError):
+    """A survey file breaks the contract; ``violations`` lists every breach.
+
+    Each violation (:class:`gprwarn.survey.Violation`) reads
+    ``file: variable: rule``.
+    """
+
+    def __init__(self, violations: Iterable[object]):
+        self.violations = list(violations)
+        super().__init__("; ".join(str(v) for v in self.violations))
+
+
+class StoreError(RuntimeError):
+    """The store cannot be opened or used (wrong schema version, unwritable path...)."""
+
+
+class ReportError(ValueError):
+    """The report cannot be made (unknown site, unknown epoch)."""
+
+
+class LabelError(ValueError):
+    """A survey lacks the ground truth the states are defined from."""
