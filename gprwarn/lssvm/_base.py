@@ -433,6 +433,19 @@ class LSSVMBase:
     :class:`sklearn.base.BaseEstimator` and the matching sklearn mixin.
     """
 
+    # Fitted attributes (declared for the type checker only: none exists before fit).
+    x_mean_: FloatArray
+    x_scale_: FloatArray
+    sigma_: float
+    X_fit_: FloatArray
+    jitter_: float
+    dual_coef_: FloatArray
+    intercept_: float | FloatArray
+    # What _fit_coded leaves for the subclass's fit, in the coded target units.
+    _alpha: FloatArray
+    _b: FloatArray
+    _loo: FloatArray | None
+
     def __init__(
         self,
         gamma: float = 10.0,
@@ -518,6 +531,7 @@ class LSSVMBase:
         is again ``K(x, landmarks) (N'w) + b``, the exact model's form.
         """
         n = Xs.shape[0]
+        assert self.n_components is not None  # _fit_coded comes here for an int only
         nys = nystroem_map(
             Xs,
             self.kernel,

@@ -8,7 +8,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from gprwarn.lssvm._base import LSSVMBase
+from gprwarn.lssvm._base import FloatArray, LSSVMBase
 
 
 def code_targets(y: npt.NDArray, classes: npt.NDArray) -> npt.NDArray[np.float64]:
@@ -61,19 +61,20 @@ class LSSVMClassifier(ClassifierMixin, LSSVMBase, BaseEstimator):
         -------
         self
         """
-        X, y = validate_data(self, X, y, dtype=np.float64)
-        check_classification_targets(y)
-        self.classes_ = np.unique(y)
+        X_valid: FloatArray
+        X_valid, y_valid = validate_data(self, X, y, dtype=np.float64)
+        check_classification_targets(y_valid)
+        self.classes_ = np.unique(y_valid)
         if len(self.classes_) < 2:
             raise ValueError(
                 "LSSVMClassifier needs samples of at least 2 classes; "
                 f"got 1 class: {self.classes_[0]!r}"
             )
-        self._fit_coded(X, code_targets(y, self.classes_))
+        self._fit_coded(X_valid, code_targets(y_valid, self.classes_))
         binary = len(self.classes_) == 2
         self.dual_coef_ = self._alpha[:, 0] if binary else self._alpha
         self.intercept_ = float(self._b[0]) if binary else self._b
-        vars(self).pop("loo_residuals_", None)  # a refit without LOO must not keep stale ones
+        self.__dict__.pop("loo_residuals_", None)  # a refit without LOO must not keep stale ones
         if self._loo is not None:
             self.loo_residuals_ = self._loo[:, 0] if binary else self._loo
         del self._alpha, self._b, self._loo
@@ -82,8 +83,8 @@ class LSSVMClassifier(ClassifierMixin, LSSVMBase, BaseEstimator):
     def decision_function(self, X: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Decision values: ``(n_samples,)`` for two classes, else ``(n_samples, n_classes)``."""
         check_is_fitted(self, "dual_coef_")
-        X = validate_data(self, X, dtype=np.float64, reset=False)
-        out = self._decision(X)
+        X_valid: FloatArray = validate_data(self, X, dtype=np.float64, reset=False)
+        out = self._decision(X_valid)
         return out[:, 0] if len(self.classes_) == 2 else out
 
     def predict(self, X: npt.ArrayLike) -> npt.NDArray:

@@ -12,7 +12,7 @@ searched instead: per width one Nystroem map and one m x m eigendecomposition
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -21,6 +21,7 @@ from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import validate_data
 
 from gprwarn.lssvm._base import (
+    FloatArray,
     check_n_components,
     default_sigma,
     kernel_matrix,
@@ -66,6 +67,10 @@ class _SelectorMixin:
         self.n_components = n_components
         self.random_state = random_state
 
+    if TYPE_CHECKING:
+        # Provided by sklearn.base.BaseEstimator, which every class using this mixin has.
+        def get_params(self, deep: bool = True) -> dict[str, Any]: ...
+
     def _grid(self, n_features: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         gammas = np.asarray(self.gammas, dtype=np.float64).ravel()
         if gammas.size == 0 or not np.all(np.isfinite(gammas) & (gammas > 0)):
@@ -108,6 +113,7 @@ class _SelectorMixin:
                 "kernel_params": self.kernel_params,
             }
             if fixed_size:
+                assert self.n_components is not None  # fixed_size says it is an int
                 nys = nystroem_map(
                     Xs,
                     self.kernel,
@@ -190,17 +196,27 @@ class LSSVMRegressorCV(_SelectorMixin, LSSVMRegressor):
 
     def fit(self, X: npt.ArrayLike, y: npt.ArrayLike) -> LSSVMRegressorCV:
         """Choose ``(gamma, sigma)`` on the grid, then fit the chosen model; returns self."""
-        X, y = validate_data(self, X, y, dtype=np.float64, multi_output=True, y_numeric=True)
-        Y = np.asarray(y, dtype=np.float64).reshape(len(X), -1)
+        X_valid: FloatArray
+        X_valid, y_valid = validate_data(
+            self, X, y, dtype=np.float64, multi_output=True, y_numeric=True
+        )
+        Y = np.asarray(y_valid, dtype=np.float64).reshape(len(X_valid), -1)
         y_scale = Y.std(axis=0)
         y_scale[~(y_scale > np.finfo(np.float64).tiny * 1e3)] = 1.0
-        residuals, gammas, sigmas = self._loo_grid(X, (Y - Y.mean(axis=0)) / y_scale)
+        residuals, gammas, sigmas = self._loo_grid(X_valid, (Y - Y.mean(axis=0)) / y_scale)
         scores = np.mean(residuals**2, axis=(2, 3))
         w, g = np.unravel_index(np.argmin(scores), scores.shape)
         self.loo_scores_ = np.mean((residuals * y_scale) ** 2, axis=(2, 3))
         self.best_score_ = float(self.loo_scores_[w, g])
         loo = residuals[w, g] * y_scale
-        self._refit(LSSVMRegressor, X, y, gammas[g], sigmas[w], loo[:, 0] if y.ndim == 1 else loo)
+        self._refit(
+            LSSVMRegressor,
+            X_valid,
+            y_valid,
+            float(gammas[g]),
+            float(sigmas[w]),
+            loo[:, 0] if y_valid.ndim == 1 else loo,
+        )
         return self
 
 
@@ -231,16 +247,17 @@ class LSSVMClassifierCV(_SelectorMixin, LSSVMClassifier):
 
     def fit(self, X: npt.ArrayLike, y: npt.ArrayLike) -> LSSVMClassifierCV:
         """Choose ``(gamma, sigma)`` on the grid, then fit the chosen model; returns self."""
-        X, y = validate_data(self, X, y, dtype=np.float64)
-        check_classification_targets(y)
-        classes = np.unique(y)
+        X_valid: FloatArray
+        X_valid, y_valid = validate_data(self, X, y, dtype=np.float64)
+        check_classification_targets(y_valid)
+        classes = np.unique(y_valid)
         if len(classes) < 2:
             raise ValueError(
                 "LSSVMClassifierCV needs samples of at least 2 classes; "
                 f"got 1 class: {classes[0]!r}"
             )
-        Y = code_targets(y, classes)
-        residuals, gammas, sigmas = self._loo_grid(X, Y)
+        Y = code_targets(y_valid, classes)
+        residuals, gammas, sigmas = self._loo_grid(X_valid, Y)
         decisions = Y - residuals
         if len(classes) == 2:
             wrong = (decisions[..., 0] > 0) != (Y[:, 0] > 0)
@@ -254,6 +271,11 @@ class LSSVMClassifierCV(_SelectorMixin, LSSVMClassifier):
         self.best_score_ = float(error[w, g])
         loo = residuals[w, g]
         self._refit(
-            LSSVMClassifier, X, y, gammas[g], sigmas[w], loo[:, 0] if len(classes) == 2 else loo
+            LSSVMClassifier,
+            X_valid,
+            y_valid,
+            float(gammas[g]),
+            float(sigmas[w]),
+            loo[:, 0] if len(classes) == 2 else loo,
         )
         return self

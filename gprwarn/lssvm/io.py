@@ -36,7 +36,7 @@ from gprwarn.plainfile import PlainFileError, read_json_object
 FORMAT = "gprwarn.lssvm"
 FORMAT_VERSION = 1
 
-_ESTIMATORS: dict[str, type] = {
+_ESTIMATORS: dict[str, type[LSSVMRegressor] | type[LSSVMClassifier]] = {
     cls.__name__: cls
     for cls in (LSSVMRegressor, LSSVMClassifier, LSSVMRegressorCV, LSSVMClassifierCV)
 }
@@ -257,7 +257,9 @@ def _restore(file: str, model: Any, fitted: Any) -> None:
         values["feature_names_in_"] = np.asarray(names, dtype=object)
     if isinstance(model, LSSVMClassifier):
         classes = fitted.get("classes_")
-        rule(isinstance(classes, list) and len(classes) >= 2, "classes_", "must list >= 2 classes")
+        # rule()'s check, written out so that mypy narrows classes to a list
+        if not (isinstance(classes, list) and len(classes) >= 2):
+            raise ModelFileError(file, "fitted.classes_", "must list >= 2 classes")
         kinds = {type(c) for c in classes}
         rule(
             len(kinds) == 1

@@ -9,7 +9,7 @@ import numpy.typing as npt
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from gprwarn.lssvm._base import LSSVMBase
+from gprwarn.lssvm._base import FloatArray, LSSVMBase
 
 
 class LSSVMRegressor(RegressorMixin, LSSVMBase, BaseEstimator):
@@ -91,21 +91,24 @@ class LSSVMRegressor(RegressorMixin, LSSVMBase, BaseEstimator):
         -------
         self
         """
-        X, y = validate_data(self, X, y, dtype=np.float64, multi_output=True, y_numeric=True)
-        y = np.asarray(y, dtype=np.float64)
-        Y = y.reshape(y.shape[0], -1)
+        X_valid: FloatArray
+        X_valid, y_valid = validate_data(
+            self, X, y, dtype=np.float64, multi_output=True, y_numeric=True
+        )
+        y_arr = np.asarray(y_valid, dtype=np.float64)
+        Y = y_arr.reshape(y_arr.shape[0], -1)
         self.y_mean_ = Y.mean(axis=0)
         scale = Y.std(axis=0)
         # Constant targets: alpha = 0, b = the constant; scale 1 avoids 0/0.
         scale[~(scale > np.finfo(np.float64).tiny * 1e3)] = 1.0
         self.y_scale_ = scale
-        self._fit_coded(X, (Y - self.y_mean_) / self.y_scale_)
+        self._fit_coded(X_valid, (Y - self.y_mean_) / self.y_scale_)
         dual = self._alpha * self.y_scale_
         b = self._b * self.y_scale_ + self.y_mean_
-        one = y.ndim == 1
+        one = y_arr.ndim == 1
         self.dual_coef_ = dual[:, 0] if one else dual
         self.intercept_ = float(b[0]) if one else b
-        vars(self).pop("loo_residuals_", None)  # a refit without LOO must not keep stale ones
+        self.__dict__.pop("loo_residuals_", None)  # a refit without LOO must not keep stale ones
         if self._loo is not None:
             loo = self._loo * self.y_scale_
             self.loo_residuals_ = loo[:, 0] if one else loo
@@ -115,8 +118,8 @@ class LSSVMRegressor(RegressorMixin, LSSVMBase, BaseEstimator):
     def predict(self, X: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Predicted targets, shape ``(n_samples,)`` or ``(n_samples, n_outputs)``."""
         check_is_fitted(self, "dual_coef_")
-        X = validate_data(self, X, dtype=np.float64, reset=False)
-        out = self._decision(X)
+        X_valid: FloatArray = validate_data(self, X, dtype=np.float64, reset=False)
+        out = self._decision(X_valid)
         return out[:, 0] if np.ndim(self.dual_coef_) == 1 else out
 
     def __sklearn_tags__(self) -> Any:
