@@ -300,9 +300,9 @@ class FeatureForecaster(BaseEstimator):
                     for c in candidates
                 ]
             pick = _select(scores, self.selection)
-            name, model, with_level, _ = candidates[pick]
+            name, chosen, with_level, _ = candidates[pick]
             residuals = scores[pick]
-            self.models_.append(model)
+            self.models_.append(chosen)
             self.chosen_.append(name)
             drift[j] = target.mean() if name == "drift" else 0.0
             use_level[j] = with_level
