@@ -234,8 +234,8 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
         epoch = int(np.nonzero((missing.any(axis=-1) != missing.all(axis=-1)).any(axis=1))[0][0])
         breach("x/y", f"a block must be NaN in every coordinate or none (epoch index {epoch})")
     empty = missing.all(axis=(1, 2))
-    for epoch in np.nonzero(empty)[0]:
-        breach("x", f"epoch index {epoch} ({times[epoch]}) has no detected block (all NaN)")
+    for index in np.nonzero(empty)[0]:
+        breach("x", f"epoch index {index} ({times[index]}) has no detected block (all NaN)")
     if np.isinf(positions).any():
         breach("x/y", "positions must be finite or NaN, not infinite")
 
@@ -491,7 +491,7 @@ def write_survey(survey: Survey, path: str | os.PathLike[str], *, classic: bool 
         o = survey.opening
         attrs.update(zip(OPENING_ATTRS, (o.center_x, o.center_y, o.width, o.height), strict=True))
     ds = xr.Dataset(data_vars, coords=coords, attrs=attrs)
-    encoding = {
+    encoding: dict[str, dict[str, Any]] = {
         "time": {"dtype": time_dtype, "_FillValue": None},
         "block_id": {"_FillValue": None},
     }
