@@ -11,7 +11,8 @@ carried over by pair key.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -38,7 +39,12 @@ class ContactLaw:
 
 @dataclass
 class Bonds:
-    """The fixed table of bonds; ``intact`` only ever goes from True to False."""
+    """The fixed table of bonds; ``intact`` only ever goes from True to False.
+
+    ``intact`` and ``peak`` are None only as constructor defaults:
+    ``__post_init__`` replaces them (all intact, zero peak), so every
+    constructed table has both arrays.
+    """
 
     i: npt.NDArray[np.int64]
     j: npt.NDArray[np.int64]
@@ -48,8 +54,8 @@ class Bonds:
     cohesion: npt.NDArray[np.float64]  # N, shear force limit at zero normal force
     tan_phi: npt.NDArray[np.float64]
     rest: npt.NDArray[np.float64]  # m, rest length
-    intact: npt.NDArray[np.bool_] = field(default=None)  # type: ignore[assignment]
-    peak: npt.NDArray[np.float64] = field(default=None)  # type: ignore[assignment]
+    intact: npt.NDArray[np.bool_] | None = None
+    peak: npt.NDArray[np.float64] | None = None  # highest utilisation seen while tracked
 
     def __post_init__(self) -> None:
         if self.intact is None:
@@ -92,7 +98,8 @@ class Pairs:
 
     def take(self, idx: npt.NDArray[np.int64]) -> Pairs:
         values = {f.name: getattr(self, f.name) for f in fields(self)}
-        return Pairs(**{k: None if v is None else v[idx] for k, v in values.items()})
+        taken: dict[str, Any] = {k: None if v is None else v[idx] for k, v in values.items()}
+        return Pairs(**taken)
 
     def put_state(self, idx: npt.NDArray[np.int64], sub: Pairs) -> None:
         """Write back the mutable state of a subset taken with :meth:`take`."""
@@ -125,6 +132,7 @@ def build_pairs(
     added explicitly so no bond is ever lost by the search.
     """
     n = len(x)
+    assert bonds.intact is not None  # Bonds.__post_init__ fills it
     cutoff = 2.0 * float(radius.max()) + skin
     found = cKDTree(np.column_stack([x, y])).query_pairs(cutoff, output_type="ndarray")
     found = np.sort(found.astype(np.int64), axis=1)
@@ -222,9 +230,10 @@ def pair_forces(
     # pairs (230 kB) went back to the OS on free and were page-faulted in again on
     # every step, a fifth of the step's time.
     i, j = pairs.i, pairs.j
-    work = pairs.__dict__.get("_work")
+    work: list[npt.NDArray[Any]] | None = pairs.__dict__.get("_work")
     if work is None or len(work[0]) != len(i):
-        work = [np.empty(len(i)) for _ in range(13)] + [np.empty(len(i), bool) for _ in range(2)]
+        floats: list[npt.NDArray[Any]] = [np.empty(len(i)) for _ in range(13)]
+        work = floats + [np.empty(len(i), bool) for _ in range(2)]
         pairs._work = work  # type: ignore[attr-defined]
     dx, dy, dist, dvx, dvy, ri, rj, vn, vt, tmp, fn, fx_p, fy_p, touching, over = work
     mul, sub = np.multiply, np.subtract

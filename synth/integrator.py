@@ -156,6 +156,7 @@ class Model:
         """Copy broken-bond flags from the pair list into the bond table."""
         p = self.pairs
         was = p.bond >= 0
+        assert self.bonds.intact is not None and self.bonds.peak is not None  # __post_init__
         self.bonds.intact[p.bond[was]] &= p.bonded[was]
         if p.peak is not None:
             b = p.bond[was]
@@ -165,6 +166,7 @@ class Model:
         """Start (with zeroed peaks) or stop recording each bond's peak utilisation."""
         self.sync_bonds()
         if on:
+            assert self.bonds.peak is not None  # Bonds.__post_init__ fills it
             self.bonds.peak[:] = 0.0
             self.pairs.peak = np.zeros(len(self.pairs))
         else:

@@ -265,6 +265,7 @@ class Simulation:
         if c.damage_rate <= 0:
             return
         th = c.damage_threshold
+        assert b.peak is not None and b.intact is not None  # Bonds.__post_init__ fills them
         excess = np.clip((b.peak - th) / (1.0 - th), 0.0, None)
         self.damage = np.minimum(self.damage + c.damage_rate * excess * b.intact, 1.0)
         keep = 1.0 - self.damage
@@ -371,5 +372,6 @@ class Simulation:
         )
         block_u = np.hypot(*(cen - ref).T)
         max_u = float(block_u[self.boundary_blocks].max())
+        assert m.bonds.intact is not None  # Bonds.__post_init__ fills it
         broken = 1.0 - float(m.bonds.intact.mean()) if len(m.bonds) else 0.0
         return Epoch(event, cen, crown, max_u, broken, m.t, m.steps)
