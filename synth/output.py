@@ -67,7 +67,9 @@ def epochs_to_survey(
     n = len(epochs)
     return Survey(
         site_id=site_id,
-        times=START_TIME + EPOCH_SPACING * np.arange(n),
+        # numpy's stubs type timedelta64 * int array as an int array; it is timedelta64[D]
+        # here, and the sum datetime64[ns].
+        times=START_TIME + EPOCH_SPACING * np.arange(n),  # type: ignore[arg-type]
         block_ids=np.asarray(block_ids, dtype=np.int64),
         positions=positions,
         position_sigma=float(noise),
