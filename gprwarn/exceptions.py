@@ -10,6 +10,7 @@ module that raises it.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 
 class PlainFileError(ValueError):
@@ -45,8 +46,8 @@ class SurveyError(ValueError):
     ``file: variable: rule``.
     """
 
-    def __init__(self, violations: Iterable[object]):
-        self.violations = list(violations)
+    def __init__(self, violations: Iterable[Any]):
+        self.violations: list[Any] = list(violations)
         super().__init__("; ".join(str(v) for v in self.violations))
 
 

@@ -6,16 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from threadpoolctl import threadpool_limits
 
 from gprwarn.forecast import FeatureForecaster, _forward_errors, _select, min_epochs
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _single_threaded_blas():
-    """The matrices here are tiny: BLAS threads would only fight the machine's other jobs."""
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
+pytestmark = pytest.mark.usefixtures("single_threaded_blas")
 
 
 def test_linear_trends_and_constants_are_continued_exactly():

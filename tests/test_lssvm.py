@@ -11,7 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.metrics.pairwise import linear_kernel, polynomial_kernel, rbf_kernel
 from sklearn.utils.estimator_checks import parametrize_with_checks
-from threadpoolctl import threadpool_limits
 
 from gprwarn.lssvm import (
     JitterWarning,
@@ -22,12 +21,7 @@ from gprwarn.lssvm import (
 )
 from gprwarn.lssvm._base import kernel_matrix, loo_path, rbf_from_squared_distances
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _single_threaded_blas():
-    """The matrices here are tiny: BLAS threads would only fight the machine's other jobs."""
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
+pytestmark = pytest.mark.usefixtures("single_threaded_blas")
 
 
 # ---------------------------------------------------------------- references

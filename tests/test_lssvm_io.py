@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from threadpoolctl import threadpool_limits
 
 from gprwarn.lssvm import (
     LSSVMClassifier,
@@ -21,12 +20,7 @@ from gprwarn.lssvm import (
     save_model,
 )
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _single_threaded_blas():
-    """The matrices here are tiny: BLAS threads would only fight the machine's other jobs."""
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
+pytestmark = pytest.mark.usefixtures("single_threaded_blas")
 
 
 rng = np.random.default_rng(11)

@@ -288,16 +288,16 @@ def hold(verdict: Verdict, previous: Level | None) -> Verdict:
     previous level is kept, with the coverage finding saying why.
     """
     gappy = verdict.level == Level.UNKNOWN and any(f.rule == "coverage" for f in verdict.findings)
-    if not gappy or previous not in (Level.WARNING, Level.CRITICAL):
+    if not gappy or previous is None or previous not in (Level.WARNING, Level.CRITICAL):
         return verdict
     held = Finding(
         "coverage",
-        previous,  # type: ignore[arg-type]
-        f"{verdict.findings[0].reason}; {previous.name} held from the last usable epoch",  # type: ignore[union-attr]
+        previous,
+        f"{verdict.findings[0].reason}; {previous.name} held from the last usable epoch",
         verdict.findings[0].value,
         verdict.findings[0].threshold,
     )
-    return Verdict(previous, (held,))  # type: ignore[arg-type]
+    return Verdict(previous, (held,))
 
 
 def lookback(rules: Sequence[Rule]) -> int:

@@ -76,13 +76,13 @@ class State(IntEnum):
 def decision_matrix(decision: npt.ArrayLike, classes: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Decision values as one column per state (stable, damaged, imminent); -inf if unseen."""
     d = np.asarray(decision, dtype=np.float64)
-    classes = np.asarray(classes).tolist()
+    columns: list[int] = np.asarray(classes).tolist()
     out = np.full((len(d), len(State)), -np.inf)
-    if len(classes) == 2:  # one column: positive means classes[1]
+    if len(columns) == 2:  # one column: positive means columns[1]
         d = d.reshape(len(d), -1)[:, 0]
-        out[:, classes[0]], out[:, classes[1]] = -d, d
+        out[:, columns[0]], out[:, columns[1]] = -d, d
     else:
-        for j, c in enumerate(classes):
+        for j, c in enumerate(columns):
             out[:, c] = d[:, j]
     return out
 
@@ -192,7 +192,7 @@ class RBFPredictor:
         n = self.X_fit_.shape[0]
         self.dual_coef_ = np.asarray(fitted["dual_coef_"], dtype=np.float64).reshape(n, -1)
         self.intercept_ = np.atleast_1d(np.asarray(fitted["intercept_"], dtype=np.float64))
-        self.sigma_ = float(fitted.get("sigma_", params.get("sigma")))
+        self.sigma_ = float(fitted["sigma_"] if "sigma_" in fitted else params["sigma"])
         self.n_features_in_ = int(fitted["n_features_in_"])
         d = self.n_features_in_
         if self.X_fit_.ndim != 2 or self.X_fit_.shape[1] != d:

@@ -105,9 +105,9 @@ def expand_paths(paths: Iterable[str | os.PathLike[str]]) -> list[str]:
     for raw in paths:
         path = os.fspath(raw)
         if os.path.isdir(path):
-            for found in sorted(Path(path).rglob("*.nc")):
-                if found.is_file() and not found.name.startswith("."):
-                    add(str(found))
+            for nc in sorted(Path(path).rglob("*.nc")):
+                if nc.is_file() and not nc.name.startswith("."):
+                    add(str(nc))
         elif not os.path.exists(path) and glob.has_magic(path):
             matches = sorted(glob.glob(path, recursive=True))
             for found in matches or [path]:
