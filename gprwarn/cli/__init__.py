@@ -18,11 +18,11 @@ from gprwarn import __version__
 COMMANDS: dict[str, str] = {
     "validate": "gprwarn.cli.validate:validate",
     "features": "gprwarn.cli.features:features",
-    "ingest": "gprwarn.cli.monitor:ingest",
-    "status": "gprwarn.cli.monitor:status",
-    "history": "gprwarn.cli.monitor:history",
-    "report": "gprwarn.cli.monitor:report",
-    "forget": "gprwarn.cli.monitor:forget",
+    "ingest": "gprwarn.cli.ingest:ingest",
+    "status": "gprwarn.cli.status:status",
+    "history": "gprwarn.cli.status:history",
+    "report": "gprwarn.cli.report:report",
+    "forget": "gprwarn.cli.store:forget",
     "train": "gprwarn.cli.learn:train",
     "evaluate": "gprwarn.cli.learn:evaluate",
 }
