@@ -29,6 +29,7 @@ from gprwarn.core import (
     WarningSettings,
     drop_band,
     observe,
+    reason_of,
     reference_length,
     relative_drop,
 )
@@ -309,7 +310,7 @@ def make_report(
         ("epochs", str(len(records))),
         ("latest level", Level(latest.level).name),
         ("latest drop", f"{relative_drop(reference, observe(latest)):.2%}"),
-        ("why", "; ".join(f"{f['rule']}: {f['reason']}" for f in latest.findings) or "-"),
+        ("why", reason_of(latest.findings, "-")),
     ]
     table = "\n".join(
         f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows

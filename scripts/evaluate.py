@@ -16,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+from gprwarn.formatting import markdown_table
+
 ROOT = Path(__file__).resolve().parent.parent
 
 #: The held-out campaign: its own seed, the test bins of every range, longer quiet sites.
@@ -128,24 +130,22 @@ def parameters_table(ev: object, sequences: list) -> str:
     """Campaign parameters and first-CRITICAL epochs of each collapsing sequence."""
     by_source = {s.source: s for s in sequences}
     names = ("peak_factor", "joint_spacing", "cover", "particle_radius", "noise", "missing")
-    head = "| sequence | " + " | ".join(names) + " | collapse | model | displacement | "
-    head += "displacement_damaged | h1_fixed |"
-    rows = [head, "|---" * (len(names) + 6) + "|"]
+    header = ("sequence", *names, "collapse", "model", "displacement")
+    header += ("displacement_damaged", "h1_fixed")
+    rows = []
     s = ev.scores  # type: ignore[attr-defined]
     for j, source in enumerate(ev.collapsing):  # type: ignore[attr-defined]
         attrs = by_source[source].attrs
-        values = " | ".join(_fmt(float(attrs.get(f"campaign_{n}", math.nan))) for n in names)
+        values = [_fmt(float(attrs.get(f"campaign_{n}", math.nan))) for n in names]
         c = ev.collapse_epochs[j]  # type: ignore[attr-defined]
 
         def first(method: str, c: int = c, j: int = j) -> str:
             lead = s[method].lead_critical[j]
             return "-" if lead is None else str(c - lead)
 
-        rows.append(
-            f"| {Path(source).stem} | {values} | {c} | {first('model')} | "
-            f"{first('displacement')} | {first('displacement_damaged')} | {first('h1_fixed')} |"
-        )
-    return "\n".join(rows)
+        methods = ("model", "displacement", "displacement_damaged", "h1_fixed")
+        rows.append((Path(source).stem, *values, c, *(first(m) for m in methods)))
+    return markdown_table(header, rows)
 
 
 def quiet_table(ev: object, sequences: list) -> str:
@@ -154,10 +154,7 @@ def quiet_table(ev: object, sequences: list) -> str:
 
     shown = methods(ev)  # type: ignore[arg-type]
     by_source = {s.source: s for s in sequences}
-    rows = [
-        "| sequence | noise (m) | missing | epochs | " + " | ".join(shown) + " |",
-        "|---" * (4 + len(shown)) + "|",
-    ]
+    rows = []
     index = {src: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
     for source in ev.quiet:  # type: ignore[attr-defined]
         seq = by_source[source]
@@ -167,11 +164,15 @@ def quiet_table(ev: object, sequences: list) -> str:
             lv = ev.levels[m][i]  # type: ignore[attr-defined]
             counts.append(str(int((lv >= 1).sum())))
         rows.append(
-            f"| {Path(source).stem} | {_fmt(float(seq.attrs.get('campaign_noise', math.nan)))} | "
-            f"{_fmt(float(seq.attrs.get('campaign_missing', math.nan)))} | "
-            f"{seq.n_epochs - 1} | " + " | ".join(counts) + " |"
+            (
+                Path(source).stem,
+                _fmt(float(seq.attrs.get("campaign_noise", math.nan))),
+                _fmt(float(seq.attrs.get("campaign_missing", math.nan))),
+                seq.n_epochs - 1,
+                *counts,
+            )
         )
-    return "\n".join(rows)
+    return markdown_table(("sequence", "noise (m)", "missing", "epochs", *shown), rows)
 
 
 def provenance(directory: Path) -> str:
@@ -238,16 +239,19 @@ def quiet_cause_table(ev: object, sequences: list) -> str:
             moved = abs(float(obs.features.get("h1_count", math.nan)) - seq.reference.h1_count)
             c[3] += int(moved >= 2)
             c[4] += int(gate_open(seq.reference, obs))
-    rows = [
-        "| region blocks missing in the epoch | quiet epochs | H1 count 2+ bars off the "
-        "reference | ungated model alarms | longest H1 bar outside its band (gate open) | "
-        "gated model alarms |",
-        "|---|---|---|---|---|---|",
-    ]
+    header = (
+        "region blocks missing in the epoch",
+        "quiet epochs",
+        "H1 count 2+ bars off the reference",
+        "ungated model alarms",
+        "longest H1 bar outside its band (gate open)",
+        "gated model alarms",
+    )
+    rows = []
     for *_, label in bins:
         n, u, g, moved, opened = counts[label]
-        rows.append(f"| {label} | {n} | {moved} | {u} | {opened} | {g} |")
-    return "\n".join(rows)
+        rows.append((label, n, moved, u, opened, g))
+    return markdown_table(header, rows)
 
 
 #: Inputs that are levels of the epoch's own barcode rather than changes against the reference.
@@ -343,11 +347,17 @@ def parameter_gain_table(ev: object, sequences: list) -> str:
     by_source = {s.source: s for s in sequences}
     s = ev.scores  # type: ignore[attr-defined]
     names = ("peak_factor", "joint_spacing", "cover", "particle_radius", "noise", "missing")
-    rows = [
-        "| parameter | half (sequences) | model lead | displacement lead | gain | "
-        "displacement_damaged lead | gain | model earlier / same / later than displacement |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    header = (
+        "parameter",
+        "half (sequences)",
+        "model lead",
+        "displacement lead",
+        "gain",
+        "displacement_damaged lead",
+        "gain",
+        "model earlier / same / later than displacement",
+    )
+    rows = []
     collapsing = list(ev.collapsing)  # type: ignore[attr-defined]
 
     def mean(xs: list[int | None]) -> float:
@@ -373,13 +383,18 @@ def parameter_gain_table(ev: object, sequences: list) -> str:
                 b is not None and (a is None or a < b) for a, b in zip(lm, ld, strict=True)
             )
             rows.append(
-                f"| {name} | {label} ({'<' if label == 'low' else '>='} {_fmt(cut)}; "
-                f"{len(idx)}) | "
-                f"{_fmt(mean(lm))} | {_fmt(mean(ld))} | {_fmt(mean(lm) - mean(ld))} | "
-                f"{_fmt(mean(ldd))} | {_fmt(mean(lm) - mean(ldd))} | "
-                f"{earlier} / {len(idx) - earlier - later} / {later} |"
+                (
+                    name,
+                    f"{label} ({'<' if label == 'low' else '>='} {_fmt(cut)}; {len(idx)})",
+                    _fmt(mean(lm)),
+                    _fmt(mean(ld)),
+                    _fmt(mean(lm) - mean(ld)),
+                    _fmt(mean(ldd)),
+                    _fmt(mean(lm) - mean(ldd)),
+                    f"{earlier} / {len(idx) - earlier - later} / {later}",
+                )
             )
-    return "\n".join(rows)
+    return markdown_table(header, rows)
 
 
 def standing_table(ev: object) -> str:
@@ -388,10 +403,7 @@ def standing_table(ev: object) -> str:
 
     index = {src: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
     shown = methods(ev)  # type: ignore[arg-type]
-    rows = [
-        "| sequence | epochs | " + " | ".join(f"{m} CRITICAL / WARNING" for m in shown) + " |",
-        "|---|---|" + "---|" * len(shown),
-    ]
+    rows = []
     for src in ev.sequences:  # type: ignore[attr-defined]
         i = index[src]
         if src in ev.collapsing or src in ev.quiet:  # type: ignore[attr-defined]
@@ -401,8 +413,10 @@ def standing_table(ev: object) -> str:
             lv = ev.levels[m][i]  # type: ignore[attr-defined]
             cells.append(f"{int((lv == 2).sum())} / {int((lv == 1).sum())}")
         n = len(ev.levels["model"][i]) - 1  # type: ignore[attr-defined]
-        rows.append(f"| {Path(src).stem} | {n} | " + " | ".join(cells) + " |")
-    return "\n".join(rows)
+        rows.append((Path(src).stem, n, *cells))
+    return markdown_table(
+        ("sequence", "epochs", *(f"{m} CRITICAL / WARNING" for m in shown)), rows
+    )
 
 
 def main() -> None:
@@ -468,7 +482,7 @@ def main() -> None:
         f"error {_fmt(info.get('loo_error'))}.",
         f"- Gate: `{model.gate}`: the model raises no level on an epoch whose longest H1 bar "
         "is inside its noise band (both edges, at the epoch's uncertainty: the band of "
-        "`gprwarn.rules`, 4 standard deviations by default), nor where there is no band "
+        "`gprwarn.core`, 4 standard deviations by default), nor where there is no band "
         "(no position uncertainty; every campaign file has one); "
         "`gprwarn.learn.inputs.gate_open`. Operating point, set on the training campaign "
         f"only (out-of-site decisions of its {point.get('stable_epochs', '?')} stable epochs, "
@@ -490,11 +504,14 @@ def main() -> None:
         "was already 0.9 %. Seed and parameter values not used in training: every "
         "parameter is drawn from the odd bins of its range (training used the even ones):",
         "",
-        "| parameter | range | bins |",
-        "|---|---|---|",
+        markdown_table(
+            ("parameter", "range", "bins"),
+            [
+                (name, f"{low:g} - {high:g}{' (log)' if log else ''}", "6, odd")
+                for name, (low, high, log) in RANGES.items()
+            ],
+        ),
     ]
-    for name, (low, high, log) in RANGES.items():
-        out.append(f"| {name} | {low:g} - {high:g}{' (log)' if log else ''} | 6, odd |")
     out += [
         "",
         "- Damage states (`gprwarn/learn/labels.py`): collapse when the crown has moved "

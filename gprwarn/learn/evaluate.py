@@ -64,6 +64,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gprwarn.core import Level, relative_drop
+from gprwarn.formatting import markdown_table
 from gprwarn.learn import labels
 from gprwarn.learn.dataset import SiteSequence
 
@@ -353,47 +354,53 @@ def methods(ev: Evaluation) -> list[str]:
 
 def summary_table(ev: Evaluation) -> str:
     """One row per method (markdown)."""
-    rows = [
-        "| method | imminent epochs CRITICAL | imminent epochs any alarm | quiet epochs "
-        "with an alarm | damaged epochs CRITICAL | non-collapsing blast sequences never "
-        "CRITICAL | mean lead, first alarm (missed) | mean lead, first CRITICAL (missed) |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    header = (
+        "method",
+        "imminent epochs CRITICAL",
+        "imminent epochs any alarm",
+        "quiet epochs with an alarm",
+        "damaged epochs CRITICAL",
+        "non-collapsing blast sequences never CRITICAL",
+        "mean lead, first alarm (missed)",
+        "mean lead, first CRITICAL (missed)",
+    )
+    rows = []
     for name in methods(ev):
         s = ev.scores[name]
         rows.append(
-            f"| {name} | {_pct(s.imminent_critical)} | {_pct(s.imminent_alarm)} | "
-            f"{_pct(s.quiet_false_alarm)} of {s.quiet_epochs} | {_pct(s.damaged_critical)} | "
-            f"{s.spared} | "
-            f"{_num(s.mean_lead('alarm'))} ({s.missed('alarm')}) | "
-            f"{_num(s.mean_lead('critical'))} ({s.missed('critical')}) |"
+            (
+                name,
+                _pct(s.imminent_critical),
+                _pct(s.imminent_alarm),
+                f"{_pct(s.quiet_false_alarm)} of {s.quiet_epochs}",
+                _pct(s.damaged_critical),
+                s.spared,
+                f"{_num(s.mean_lead('alarm'))} ({s.missed('alarm')})",
+                f"{_num(s.mean_lead('critical'))} ({s.missed('critical')})",
+            )
         )
-    return "\n".join(rows)
+    return markdown_table(header, rows)
 
 
 def confusion_table(score: MethodScore) -> str:
     """True state (rows) against level (columns), markdown."""
-    rows = ["| true state \\ level | " + " | ".join(_LEVEL_NAMES) + " |", "|---|---|---|---|"]
-    for state in labels.State:
-        counts = " | ".join(str(int(c)) for c in score.confusion[state])
-        rows.append(f"| {state.label} | {counts} |")
-    return "\n".join(rows)
+    rows = [(state.label, *(int(c) for c in score.confusion[state])) for state in labels.State]
+    return markdown_table(("true state \\ level", *_LEVEL_NAMES), rows)
 
 
 def lead_table(ev: Evaluation) -> str:
     """Lead time (epochs) of every method on every collapsing sequence, markdown."""
     shown = methods(ev)
-    head = "| sequence | collapse epoch | " + " | ".join(f"{m} alarm / CRITICAL" for m in shown)
-    rows = [head + " |", "|---|---|" + "---|" * len(shown)]
+    header = ("sequence", "collapse epoch", *(f"{m} alarm / CRITICAL" for m in shown))
+    rows = []
     for j, source in enumerate(ev.collapsing):
         cells = []
         for m in shown:
             s = ev.scores[m]
             a, c = s.lead_alarm[j], s.lead_critical[j]
             cells.append(f"{'-' if a is None else a} / {'-' if c is None else c}")
-        name = source.rsplit("/", 1)[-1]
-        rows.append(f"| {name} | {ev.collapse_epochs[j]} | " + " | ".join(cells) + " |")
-    return "\n".join(rows)
+        rows.append((source.rsplit("/", 1)[-1], ev.collapse_epochs[j], *cells))
+    return markdown_table(header, rows)
 
 
 def to_dict(ev: Evaluation) -> dict[str, Any]:

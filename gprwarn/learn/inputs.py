@@ -10,7 +10,7 @@ Inputs (version :data:`INPUT_VERSION`, in :data:`INPUT_NAMES` order):
 ``drop_z``
     Relative drop of the longest H1 bar (the tunnel's own hole) against the
     reference, in standard deviations of what measurement noise alone gives
-    at this epoch's uncertainty (the noise band of :mod:`gprwarn.rules`).
+    at this epoch's uncertainty (the noise band of :mod:`gprwarn.noise`).
 ``count_z``
     Change of the number of H1 bars against the reference, in standard
     deviations of the noise band's count.
@@ -144,7 +144,7 @@ def gate_open(reference: Reference, obs: Observation) -> bool:
 
     The gate is closed when the relative drop of the longest H1 bar lies
     inside the site's noise band at this epoch's uncertainty
-    (:func:`gprwarn.rules.drop_band`, both edges: the hole neither shrank nor
+    (:func:`gprwarn.core.drop_band`, both edges: the hole neither shrank nor
     grew beyond what measurement noise gives). The band is what separates
     noise from movement for the monitoring core, and it is the input the
     classifier cannot learn well from a few hundred quiet epochs: on quiet

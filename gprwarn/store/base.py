@@ -39,10 +39,10 @@ class SiteRecord:
     reference
         The reference state the warning rules compare against (longest H1 bar,
         H1 count, noise band...), as plain JSON-able data
-        (see :meth:`gprwarn.rules.Reference.to_dict`).
+        (see :meth:`gprwarn.core.Reference.to_dict`).
     settings
         The warning settings, as plain JSON-able data
-        (see :meth:`gprwarn.rules.WarningSettings.to_dict`).
+        (see :meth:`gprwarn.core.WarningSettings.to_dict`).
     """
 
     site_id: str
