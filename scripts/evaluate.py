@@ -209,7 +209,7 @@ def record_provenance(directory: Path) -> None:
         "simulator_commit": git("rev-parse", "HEAD"),
         "simulator_dirty": bool(git("status", "--porcelain", "--", ".")),
         "simulator_path": str(where),
-        "simulated": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "simulated": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
     }
     (directory / "provenance.json").write_text(json.dumps(data, indent=1))
 
