@@ -23,6 +23,7 @@ from gprwarn.core.rules import (
 from gprwarn.core.state import (
     SAME_BLOCKS_DROP_STD,
     SAME_BLOCKS_REFERENCE,
+    STALE_LEVELS,
     NoiseBand,
     Observation,
     Reference,
@@ -36,6 +37,7 @@ from gprwarn.core.state import (
 __all__ = [
     "SAME_BLOCKS_DROP_STD",
     "SAME_BLOCKS_REFERENCE",
+    "STALE_LEVELS",
     "CoverageRule",
     "Finding",
     "H1DropRule",

@@ -26,8 +26,9 @@ The study's criterion, made robust (docs/MONITORING.md explains the numbers):
 ``coverage``
     UNKNOWN when too many region blocks were not detected to trust the rest.
 ``stale``
-    UNKNOWN in ``status`` when the latest survey is older than allowed
-    (:class:`StaleRule`, judged against the clock, not the history).
+    In ``status``, when the latest survey is older than allowed: UNKNOWN for
+    an OK site, a WARNING or CRITICAL site keeps its level with ``stale`` in
+    the reason (:class:`StaleRule`, judged against the clock, not the history).
 
 The noise band is estimated from the survey's ``position_sigma`` by perturbing
 the reference region (:func:`gprwarn.noise.estimate_noise_band`), never a fixed
@@ -46,6 +47,7 @@ from dataclasses import dataclass
 
 from gprwarn.core.levels import Finding, Level, Verdict, severity, worst
 from gprwarn.core.state import (
+    STALE_LEVELS,
     Observation,
     Reference,
     WarningSettings,
@@ -206,25 +208,47 @@ class HoleCountRule(Rule):
 
 @dataclass(frozen=True)
 class StaleRule:
-    """UNKNOWN when a site's latest survey is older than ``max_age_s`` seconds.
+    """A site whose latest survey is older than ``max_age_s`` seconds: stale.
 
     Judged by ``status`` against the clock rather than by the engine against
     the history, so it is not a :class:`Rule`: the stored levels stay what the
     surveys gave, and the same store read later can say stale.
+
+    ``stale_level`` says what a stale site reads as. ``"keep"`` (the default):
+    the worse of the last level and UNKNOWN, so a CRITICAL or WARNING site
+    whose surveys stopped arriving stays CRITICAL or WARNING, with ``stale``
+    in its reason (many set-ups do not page on UNKNOWN, and rock that was
+    converging when the radar went quiet has not recovered); an OK site turns
+    UNKNOWN (an old OK is not an OK). ``"unknown"``: UNKNOWN whatever the last
+    level was.
     """
 
     max_age_s: float
+    stale_level: str = "keep"
     name: str = "stale"
+
+    def __post_init__(self) -> None:
+        if self.stale_level not in STALE_LEVELS:
+            raise ValueError(
+                f"stale_level must be one of {', '.join(STALE_LEVELS)}, not {self.stale_level!r}"
+            )
 
     def evaluate(self, age_s: float, level: Level) -> Finding | None:
         """The finding for a latest epoch ``age_s`` old whose stored level is ``level``."""
         if age_s <= self.max_age_s:
             return None
+        old = (
+            f"latest survey is {age_s / 86400:.1f} d old, "
+            f"older than {self.max_age_s / 86400:.3g} d"
+        )
+        if self.stale_level == "keep" and severity(level) > severity(Level.UNKNOWN):
+            return Finding(
+                self.name, level, f"{old}; {level.name} kept from it", age_s, self.max_age_s
+            )
         return Finding(
             self.name,
             Level.UNKNOWN,
-            f"latest survey is {age_s / 86400:.1f} d old, older than "
-            f"{self.max_age_s / 86400:.3g} d (the level before was {level.name})",
+            f"{old} (the level before was {level.name})",
             age_s,
             self.max_age_s,
         )

@@ -98,6 +98,10 @@ class Reference:
         )
 
 
+#: What a stale site reads as: the worse of its last level and UNKNOWN, or UNKNOWN.
+STALE_LEVELS: tuple[str, ...] = ("keep", "unknown")
+
+
 @dataclass(frozen=True)
 class WarningSettings:
     """The warning thresholds of a site (docs/MONITORING.md gives the reasons).
@@ -123,8 +127,12 @@ class WarningSettings:
     region_size
         Blocks in the region of interest (the study's 42).
     stale_after_s
-        ``status`` says UNKNOWN when the latest epoch is older than this many
-        seconds; None means never stale.
+        ``status`` calls the site stale when the latest epoch is older than
+        this many seconds; None means never stale.
+    stale_level
+        What a stale site reads as (one of :data:`STALE_LEVELS`): ``"keep"``,
+        the worse of its last level and UNKNOWN (a CRITICAL site stays
+        CRITICAL); ``"unknown"``, UNKNOWN whatever its last level.
     """
 
     band_z: float = 4.0
@@ -135,6 +143,7 @@ class WarningSettings:
     noise_samples: int = 64
     region_size: int = 42
     stale_after_s: float | None = None
+    stale_level: str = "keep"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -146,7 +155,14 @@ class WarningSettings:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown warning settings: {', '.join(sorted(unknown))}")
-        return cls(**data)
+        # Settings stored before a field existed lack it and take its default.
+        settings = cls(**data)
+        if settings.stale_level not in STALE_LEVELS:
+            raise ValueError(
+                f"stale_level must be one of {', '.join(STALE_LEVELS)}, "
+                f"not {settings.stale_level!r}"
+            )
+        return settings
 
 
 #: Per-epoch feature: the reference's longest H1 bar on the blocks detected in that epoch.
