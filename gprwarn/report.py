@@ -33,6 +33,8 @@ from gprwarn.core import (
     relative_drop,
 )
 from gprwarn.exceptions import ReportError
+from gprwarn.formatting import iso_time
+from gprwarn.site.status import usable
 from gprwarn.store import EpochRecord, Store
 
 LEVEL_COLORS = {
@@ -146,12 +148,20 @@ def plot_longest_h1(
     """The longest H1 bar against epoch, with its noise band and the level changes."""
     plt = _pyplot()
     times = np.array([_time(r) for r in records])
-    lengths = np.array([r.features.get("h1_longest_length", np.nan) for r in records])
     observations = [observe(r) for r in records]
+    bands = [drop_band(reference, obs) for obs in observations]
+    # An epoch the rules cannot judge (too gappy, no band) is a gap in the line, not
+    # the zero-length bar (a 100 % drop) that a barcode of too few blocks gives.
+    lengths = np.array(
+        [
+            r.features.get("h1_longest_length", np.nan) if usable(r.findings, b) else np.nan
+            for r, b in zip(records, bands, strict=True)
+        ],
+        dtype=np.float64,
+    )
     # Per epoch: the reference on that epoch's detected blocks, as the rules compare.
     ref = np.array([reference_length(reference, obs) for obs in observations])
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    bands = [drop_band(reference, obs) for obs in observations]
     if all(b is not None for b in bands):
         drop_low, drop_high = np.array(bands, dtype=np.float64).T
         low = ref * (1 - drop_high)
@@ -294,21 +304,23 @@ def make_report(
     ]
     for i in chosen:
         r = records[i]
-        when = np.datetime_as_string(_time(r), unit="s")
+        when = iso_time(r.time_ns)
         event = "" if r.event is None else f", event {r.event}"
-        title = f"{site_id}: {when}Z{event}: {Level(r.level).name}"
+        title = f"{site_id}: {when}{event}: {Level(r.level).name}"
         name = f"barcode_{_stamp(r)}.png"
         plot_barcode(r.diagrams, title, out / name, scale=scale)
-        pictures.append((name, f"Barcode {when}Z{event} ({Level(r.level).name})"))
+        pictures.append((name, f"Barcode {when}{event} ({Level(r.level).name})"))
 
     latest = records[-1]
+    judged = usable(latest.findings, drop_band(reference, observe(latest)))
+    drop = f"{relative_drop(reference, observe(latest)):.2%}" if judged else "unknown"
     rows = [
-        ("reference epoch", np.datetime_as_string(np.datetime64(site.reference_ns, "ns"), "s")),
+        ("reference epoch", iso_time(site.reference_ns)),
         ("reference longest H1 bar", f"{reference.h1_longest_length:.3f} m"),
         ("region", f"{len(site.region_ids)} blocks"),
         ("epochs", str(len(records))),
         ("latest level", Level(latest.level).name),
-        ("latest drop", f"{relative_drop(reference, observe(latest)):.2%}"),
+        ("latest drop", drop),
         ("why", "; ".join(f"{f['rule']}: {f['reason']}" for f in latest.findings) or "-"),
     ]
     table = "\n".join(

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from gprwarn import __version__
 from synth.blast import STUDY_PEAK_PRESSURE, Pulse
 from synth.campaign import campaign
 from synth.integrator import SimulationError
@@ -16,6 +17,8 @@ from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig
 
 
 @click.group()
+# synth ships in gprwarn's distribution: one version for both.
+@click.version_option(__version__, prog_name="synth")
 def main() -> None:
     """The synth discrete element simulator of a blast-loaded tunnel."""
 

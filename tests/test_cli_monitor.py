@@ -150,7 +150,7 @@ def test_status_of_an_empty_store_and_a_stale_site(tmp_path, sites):
     young = _run("status", "--db", str(db), "--max-age", "100000d", "quiet")
     assert young.exit_code == 0
     bad = _run("status", "--db", str(db), "--max-age", "soon")
-    assert bad.exit_code == 2
+    assert bad.exit_code == 3  # issue 13: a usage error of status is UNKNOWN, not CRITICAL
 
 
 def test_history_csv_and_json(sites):

@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "history": "gprwarn.cli.status:history",
     "report": "gprwarn.cli.report:report",
     "forget": "gprwarn.cli.store:forget",
+    "site": "gprwarn.cli.store:site",
     "train": "gprwarn.cli.learn:train",
     "evaluate": "gprwarn.cli.learn:evaluate",
 }

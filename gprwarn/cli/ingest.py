@@ -100,7 +100,10 @@ def ingest(
     tty = sys.stdout.isatty() and not quiet
     bar: Any = None
 
+    touched: set[str] = set()
+
     def on_result(result: Any) -> None:
+        touched.update([result.site_id] if result.site_id else [])
         counts[result.status] += 1
         counts["epochs"] += result.stored + result.replaced
         if result.status == REJECTED:
@@ -125,6 +128,7 @@ def ingest(
         click.echo(f"gprwarn ingest: {exc}", err=True)
         raise SystemExit(1) from None
     elapsed = time.perf_counter() - started
+    _say_not_applied(db, touched, region_size, band_z, critical_factor, count_margin, chosen)
     click.echo(
         f"{len(files)} files: {counts['stored']} stored ({counts['epochs']} new epochs), "
         f"{counts['unchanged']} unchanged, {counts['rejected']} rejected, in {elapsed:.1f} s",
@@ -132,3 +136,19 @@ def ingest(
     )
     if counts["rejected"]:
         raise SystemExit(1)
+
+
+def _say_not_applied(db: str | None, site_ids: set[str], *values: Any) -> None:
+    """One line (stderr) per existing site that kept its own values of options given."""
+    from click.core import ParameterSource
+
+    from gprwarn.site.settings import INGEST_SETTINGS, not_applied_lines
+
+    ctx = click.get_current_context()
+    given = {
+        name: value
+        for name, value in zip(INGEST_SETTINGS, values, strict=True)
+        if ctx.get_parameter_source(name) is not ParameterSource.DEFAULT
+    }
+    for line in not_applied_lines(db, site_ids, given):
+        click.echo(f"gprwarn ingest: {line}", err=True)

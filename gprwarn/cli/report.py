@@ -29,16 +29,15 @@ from gprwarn.cli.options import db_option
 def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> None:
     """Pictures of SITE for an engineer: barcodes, longest H1 bar and H1 count over time.
 
-    Exit status 0, or 1 when the site is not in the store.
+    Exit status 0, or 1 (one line, ``gprwarn report: ...``) when the site is
+    not in the store, the store cannot be read or the pictures cannot be written.
     """
-    from gprwarn.exceptions import ReportError
-    from gprwarn.report import make_report
-    from gprwarn.store import open_store
+    from gprwarn.cli.errors import one_line_errors
 
-    with open_store(db, create=False) as store:
-        try:
+    with one_line_errors("report"):
+        from gprwarn.report import make_report
+        from gprwarn.store import open_store
+
+        with open_store(db, create=False) as store:
             index = make_report(store, site, out_dir, epochs=list(epochs) or None)
-        except ReportError as exc:
-            click.echo(f"gprwarn report: {exc}", err=True)
-            raise SystemExit(1) from None
     click.echo(f"wrote {index}")

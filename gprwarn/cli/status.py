@@ -9,35 +9,114 @@ or matplotlib (tests/test_architecture.py checks it).
 from __future__ import annotations
 
 import json
+import re
 import sys
-from typing import Any
+from decimal import Decimal
+from typing import Any, NoReturn
 
 import click
 
 from gprwarn.cli.options import db_option, json_option, parse_duration
+from gprwarn.core.state import STALE_LEVELS
+
+
+class PluginCommand(click.Command):
+    """A click command whose usage errors exit 3 (UNKNOWN), in one line, on stdout.
+
+    A monitoring system reads a plugin's exit code as its level, and 2 is
+    CRITICAL: a typo in a check's options must not page the person on call
+    about a tunnel. The plugin convention gives 3, UNKNOWN, to a check that
+    could not run, and shows its first line of output.
+    """
+
+    def make_context(
+        self,
+        info_name: str | None,
+        args: list[str],
+        parent: click.Context | None = None,
+        **extra: Any,
+    ) -> click.Context:
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except click.UsageError as exc:
+            _usage_exit(exc)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except click.UsageError as exc:  # a bad value checked in the command (--max-age)
+            _usage_exit(exc)
+
+
+def _usage_exit(exc: click.UsageError) -> NoReturn:
+    message = " ".join(exc.format_message().split())
+    click.echo(f"UNKNOWN: gprwarn status: {message} (see gprwarn status --help)")
+    raise SystemExit(3)
+
+
+def _one_line(text: str) -> str:
+    """``text`` on one line: a newline in a site id must not start another site's line."""
+    return " ".join(text.splitlines())
+
+
+def _fmt(value: float | None, spec: str, unknown: str = "unknown") -> str:
+    return unknown if value is None else format(value, spec)
+
+
+def _metres(value: float | None) -> str:
+    return "" if value is None else " m"
 
 
 def _status_line(s: dict[str, Any]) -> str:
-    if "latest_epoch" not in s:
-        return f"{s['level']} {s['site_id']}: {s['reason']}"
-    band = "unknown" if s["noise_band_high"] is None else f"{s['noise_band_high']:.2%}"
+    if s["latest_epoch"] is None:
+        return _one_line(f"{s['level']} {s['site_id']}: {s['reason']}")
+    band = _fmt(s["noise_band_high"], ".2%")
     event = "" if s["event"] is None else f" (event {s['event']})"
-    return (
+    return _one_line(
         f"{s['level']} {s['site_id']}: epoch {s['latest_epoch']}{event}, longest H1 bar "
-        f"{s['h1_longest_length']:.3f} m (reference {s['reference_h1_longest_length']:.3f} m), "
-        f"drop {s['relative_drop']:.2%} (noise band {band}), {s['h1_count']:g} H1 bars: "
-        f"{s['reason']}"
+        f"{_fmt(s['h1_longest_length'], '.3f')}{_metres(s['h1_longest_length'])} "
+        f"(reference {_fmt(s['reference_h1_longest_length'], '.3f')}"
+        f"{_metres(s['reference_h1_longest_length'])}), "
+        f"drop {_fmt(s['relative_drop'], '.2%')} (noise band {band}), "
+        f"{_fmt(s['h1_count'], 'd', '?')} H1 bars: {s['reason']}"
     )
 
 
+def _fixed(value: float, digits: int = 4) -> str:
+    """``value`` to ``digits`` significant digits in fixed notation (never ``1e-05``).
+
+    The plugin guidelines allow only ``[-0-9.]`` in a value or threshold, and
+    a tiny noise band (a site with a very small ``position_sigma``) printed as
+    ``1.5e-05`` was rejected by the tools that parse them.
+    """
+    text = format(Decimal(f"{value:.{digits}g}"), "f")
+    return text.rstrip("0").rstrip(".") if "." in text else text
+
+
+def _label(site_id: str, measure: str) -> str:
+    """A performance-data label, quoted: no ``=``, ``|`` or line break, quotes doubled.
+
+    The plugin guidelines: a label may hold any character but ``=`` and
+    ``'`` (written ``''``) and is quoted when it has spaces; a ``|`` would
+    split the output and a line break would end the first line.
+    """
+    safe = re.sub(r"[=|\r\n]", "_", f"{site_id} {measure}").replace("'", "''")
+    return f"'{safe}'"
+
+
 def _perfdata(s: dict[str, Any]) -> str:
-    """Monitoring-plugin performance data: 'label'=value[UOM];warn;crit;min;max."""
-    if "latest_epoch" not in s:
+    """Monitoring-plugin performance data: 'label'=value[UOM];warn;crit;min;max.
+
+    ``U`` where the value is unknown (the plugin guidelines' word for it): an
+    epoch the tool cannot judge (too gappy, no noise band) is published as
+    unknown, not as the 100 % drop its barcode of too few blocks gives.
+    """
+    if s["latest_epoch"] is None:
         return ""
-    label = s["site_id"].replace("'", "''")
+    site, judged = s["site_id"], bool(s["usable"])
 
     def pct(value: float | None) -> str:
-        return "" if value is None else f"{100 * value:.4g}"
+        return "" if value is None else _fixed(100 * value)
 
     def above(value: float | None) -> str:
         # Plugin range "~:X" alerts above X only: a negative drop (the hole a
@@ -45,103 +124,152 @@ def _perfdata(s: dict[str, Any]) -> str:
         # bare "X" (alert outside 0..X) would make it.
         return "" if value is None else f"~:{pct(value)}"
 
+    drop = "U" if s["relative_drop"] is None else f"{pct(s['relative_drop'])}%"
+    longest = s["h1_longest_length"]
+    longest_text = f"{longest:.4f}" if judged and longest is not None else "U"
+    count = s["h1_count"]
+    count_text = str(count) if judged and count is not None else "U"
     return " ".join(
         [
-            f"'{label} h1_drop'={pct(s['relative_drop'])}%;{above(s['noise_band_high'])};"
+            f"{_label(site, 'h1_drop')}={drop};{above(s['noise_band_high'])};"
             f"{above(s['critical_drop'])};;",
-            f"'{label} h1_longest'={s['h1_longest_length']:.4f};;;0;",
-            f"'{label} h1_count'={s['h1_count']:g};;;0;",
-            f"'{label} missing'={s['n_missing']};;;0;{s['n_region']}",
+            f"{_label(site, 'h1_longest')}={longest_text};;;0;",
+            f"{_label(site, 'h1_count')}={count_text};;;0;",
+            f"{_label(site, 'missing')}={s['n_missing']};;;0;{s['n_region']}",
         ]
     )
 
 
-@click.command()
+@click.command(cls=PluginCommand)
 @click.argument("sites", nargs=-1)
 @db_option
-@json_option("One JSON object per site, in a list.")
+@json_option("One JSON object per site, in a list; every object has every key (null: unknown).")
 @click.option("--perfdata", is_flag=True, help="Append monitoring-plugin performance data.")
 @click.option(
     "--max-age",
     default=None,
     metavar="DURATION",
-    help="UNKNOWN when the latest survey is older (90s, 15m, 36h, 2d, 1w).",
+    help="Stale when the latest survey is older (90s, 15m, 36h, 2d, 1w): UNKNOWN, or the "
+    "last level kept (see --stale-level).",
+)
+@click.option(
+    "--stale-level",
+    type=click.Choice(STALE_LEVELS),
+    default=None,
+    help="What a stale site reads as: 'keep' the worse of its last level and UNKNOWN (a "
+    "CRITICAL site stays CRITICAL), or 'unknown'. Default: the site's setting, 'keep'.",
 )
 def status(
-    sites: tuple[str, ...], db: str | None, as_json: bool, perfdata: bool, max_age: str | None
+    sites: tuple[str, ...],
+    db: str | None,
+    as_json: bool,
+    perfdata: bool,
+    max_age: str | None,
+    stale_level: str | None,
 ) -> None:
     """The warning level of each site (all sites when none is named).
 
     Exit status follows the monitoring-plugin convention, the worst over the
     sites shown: 0 OK, 1 WARNING, 2 CRITICAL, 3 UNKNOWN (CRITICAL is worst,
-    then WARNING, then UNKNOWN).
+    then WARNING, then UNKNOWN). A usage error, a store that cannot be read
+    or any other failure is UNKNOWN too: exit 3, one line.
     """
-    from gprwarn.core import Level, severity, worst
-    from gprwarn.exceptions import StoreError
-    from gprwarn.site.status import site_status
-    from gprwarn.store import open_store, resolve_db_path
-
     max_age_s = None if max_age is None else parse_duration(max_age)
     try:
-        store = open_store(db, create=False)
-    except StoreError as exc:
-        _unknown_exit(str(exc), as_json)
-    with store:
-        wanted = list(sites) or store.site_ids()
-        if not wanted:
-            _unknown_exit(f"the store {resolve_db_path(db)} holds no site yet", as_json)
-        rows = [site_status(store, s, max_age_s=max_age_s) for s in wanted]
+        rows = _status_rows(sites, db, max_age_s, stale_level)
+    except Exception as exc:
+        from gprwarn.cli.errors import describe
+
+        _unknown_exit(f"gprwarn status: {describe(exc)}", as_json)
+    if isinstance(rows, str):
+        _unknown_exit(rows, as_json)
+    from gprwarn.core import Level, severity, worst
+
     level = worst([Level[r["level"]] for r in rows])
     if as_json:
-        click.echo(json.dumps(rows, indent=2))
+        click.echo(json.dumps(rows, indent=2, allow_nan=False))
     else:
         rows.sort(key=lambda r: (-severity(r["level"]), r["site_id"]))
         lines = [_status_line(r) for r in rows]
         if perfdata:
-            # The plugin convention reads performance data after the first line's '|'.
+            # The plugin convention reads performance data after the first line's
+            # '|': none may come before it, and none at all means no separator.
+            lines = [line.replace("|", "/") for line in lines]
             perf = " ".join(p for p in (_perfdata(r) for r in rows) if p)
-            lines[0] = f"{lines[0]} | {perf}"
+            if perf:
+                lines[0] = f"{lines[0]} | {perf}"
         click.echo("\n".join(lines))
     raise SystemExit(int(level))
 
 
-def _unknown_exit(reason: str, as_json: bool) -> None:
+def _status_rows(
+    sites: tuple[str, ...], db: str | None, max_age_s: float | None, stale_level: str | None
+) -> list[dict[str, Any]] | str:
+    """The status rows of the named sites (all when none), or why there are none."""
+    from gprwarn.exceptions import StoreError
+    from gprwarn.site.status import site_status
+    from gprwarn.store import open_store, resolve_db_path
+
+    try:
+        store = open_store(db, create=False)
+    except StoreError as exc:
+        return f"gprwarn status: {exc}"
+    with store:
+        wanted = list(sites) or store.site_ids()
+        if not wanted:
+            return f"the store {resolve_db_path(db)} holds no site yet"
+        return [
+            site_status(store, s, max_age_s=max_age_s, stale_level=stale_level) for s in wanted
+        ]
+
+
+def _unknown_exit(reason: str, as_json: bool) -> NoReturn:
     if as_json:
-        click.echo(json.dumps([{"site_id": None, "level": "UNKNOWN", "reason": reason}]))
+        from gprwarn.site.status import blank_status
+
+        click.echo(json.dumps([blank_status(None, "UNKNOWN", reason)]))
     else:
-        click.echo(f"UNKNOWN: {reason}")
+        click.echo(f"UNKNOWN: {_one_line(reason)}")
     raise SystemExit(3)
 
 
 @click.command()
 @click.argument("site")
 @db_option
-@click.option("--csv", "as_csv", is_flag=True, help="Comma-separated values, one row an epoch.")
-@json_option("A JSON list, one object an epoch.")
+@click.option(
+    "--csv",
+    "as_csv",
+    is_flag=True,
+    help="Comma-separated values, one row an epoch, the same columns for every site.",
+)
+@json_option("A JSON list, one object an epoch; every object has every key (null: unknown).")
 def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
     """Every epoch of SITE, in time order: its features and its level.
 
-    Exit status 0, or 1 when the site is not in the store.
+    Exit status 0, or 1 when the site is not in the store or the store cannot
+    be read (one line, ``gprwarn history: ...``).
     """
-    from gprwarn.site.status import history_rows
-    from gprwarn.store import open_store
+    from gprwarn.cli.errors import one_line_errors
 
     if as_csv and as_json:
         raise click.UsageError("give at most one of --csv and --json")
-    with open_store(db, create=False) as store:
-        rows = history_rows(store, site)
+    with one_line_errors("history"):
+        from gprwarn.site.status import history_columns, history_rows
+        from gprwarn.store import open_store
+
+        with open_store(db, create=False) as store:
+            rows = history_rows(store, site)
     if not rows:
         click.echo(f"gprwarn history: site {site!r} is not in the store", err=True)
         raise SystemExit(1)
     if as_json:
-        click.echo(json.dumps(rows, indent=2))
+        click.echo(json.dumps(rows, indent=2, allow_nan=False))
     elif as_csv:
         import csv
 
-        # Epochs need not carry the same extras (only gappy ones carry the
-        # same-blocks reference), so the columns are the union, in first-seen order.
-        columns = list(dict.fromkeys(key for row in rows for key in row))
-        writer = csv.DictWriter(sys.stdout, fieldnames=columns, lineterminator="\n")
+        # Every row has every column (empty where unknown), so a reader's schema
+        # holds whatever the state of the site.
+        writer = csv.DictWriter(sys.stdout, fieldnames=history_columns(rows), lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
     else:
@@ -150,10 +278,11 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
             f"{'band':>6} {'H1':>3}  reason"
         )
         for r in rows:
-            band = "" if r["noise_band_high"] is None else f"{r['noise_band_high']:.2%}"
             event = "" if r["event"] is None else r["event"]
             click.echo(
                 f"{r['time']:<21} {event:>5} {r['level']:<8} "
-                f"{r.get('h1_longest_length', float('nan')):>10.3f} "
-                f"{r['relative_drop']:>7.2%} {band:>6} {r.get('h1_count', 0):>3g}  {r['reason']}"
+                f"{_fmt(r['h1_longest_length'], '.3f', ''):>10} "
+                f"{_fmt(r['relative_drop'], '.2%', ''):>7} "
+                f"{_fmt(r['noise_band_high'], '.2%', ''):>6} "
+                f"{_fmt(r['h1_count'], 'd', ''):>3}  {_one_line(r['reason'])}"
             )

@@ -31,6 +31,7 @@ import numpy as np
 
 from gprwarn.core import WarningSettings
 from gprwarn.exceptions import PlainFileError, SurveyError
+from gprwarn.formatting import iso_time
 from gprwarn.site.assess import reevaluate
 from gprwarn.site.records import epoch_record, new_site
 from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db_path
@@ -250,20 +251,19 @@ def _refuse_an_older_baseline(
     older = [i for i, t in enumerate(times) if survey.events[i] == 0 and t < site.reference_ns]
     if not older:
         return
-    when = np.datetime_as_string(survey.times[older[0]], unit="s")
-    founded = np.datetime_as_string(np.datetime64(int(site.reference_ns), "ns"), unit="s")
+    when, founded = iso_time(times[older[0]]), iso_time(site.reference_ns)
     raise _Rejected(
-        f"{name}: event: epoch {when}Z of site {survey.site_id!r} is event 0 (the natural "
-        f"state) but older than {founded}Z, the epoch the site was founded on; its levels "
+        f"{name}: event: epoch {when} of site {survey.site_id!r} is event 0 (the natural "
+        f"state) but older than {founded}, the epoch the site was founded on; its levels "
         f"would be measured from the wrong state. Run 'gprwarn forget {survey.site_id}' "
         "and ingest the site's files again"
     )
 
 
 def _conflict(name: str, survey: Any, index: int, other: str) -> str:
-    when = np.datetime_as_string(survey.times[index], unit="s")
+    when = iso_time(int(survey.times[index].astype("datetime64[ns]").astype(np.int64)))
     return (
-        f"{name}: x/y: epoch {when}Z of site {survey.site_id!r} is already stored with "
+        f"{name}: x/y: epoch {when} of site {survey.site_id!r} is already stored with "
         f"different content (from {other}); use --replace to replace it"
     )
 

@@ -7,10 +7,14 @@ standard library only, never numpy (a test checks ``sys.modules``).
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from gprwarn.core import (
+    SAME_BLOCKS_DROP_STD,
+    SAME_BLOCKS_REFERENCE,
     Level,
     Reference,
     StaleRule,
@@ -22,22 +26,125 @@ from gprwarn.core import (
     relative_drop,
 )
 from gprwarn.formatting import iso_time
+from gprwarn.plainfile import jsonable
 from gprwarn.store import Store
+
+#: Every key of a :func:`site_status` row, in order: each row has all of them,
+#: None where the site's state leaves one unknown (a monitoring tool's schema must
+#: not change with the state of the rock).
+STATUS_KEYS: tuple[str, ...] = (
+    "site_id",
+    "level",
+    "reason",
+    "findings",
+    "latest_epoch",
+    "event",
+    "age_s",
+    "usable",
+    "h1_longest_length",
+    "reference_h1_longest_length",
+    "reference_epoch",
+    "relative_drop",
+    "noise_band_low",
+    "noise_band_high",
+    "critical_drop",
+    "h1_count",
+    "n_missing",
+    "n_region",
+    "source",
+)
+
+#: The stored per-epoch features, in order: the fourteen of Table 1, the
+#: quantities their thresholds come from, and the same-blocks reference. These
+#: are ``gprwarn.topology.FEATURE_NAMES + EXTRA_NAMES`` (a test checks), named
+#: here because this module must not import numpy.
+FEATURE_KEYS: tuple[str, ...] = (
+    "h0_length_sum",
+    "h1_length_sum",
+    "h0_second_longest",
+    "h0_third_longest",
+    "h0_finite_length_sum",
+    "h0_finite_length_mean",
+    "h1_longest_birth",
+    "h1_longest_length",
+    "h1_min_birth_long",
+    "h1_mean_midpoint_long",
+    "h1_length_sum_over_filter",
+    "h1_length_mean_over_filter",
+    "h0_count",
+    "h1_count",
+    "spacing",
+    "long_threshold",
+    "filter_value",
+    "filtration_max",
+    SAME_BLOCKS_REFERENCE,
+    SAME_BLOCKS_DROP_STD,
+)
+
+#: Features that count things: integers in the rows.
+COUNT_KEYS: frozenset[str] = frozenset({"h0_count", "h1_count"})
+
+
+def _number(value: Any) -> float | None:
+    """A finite float, or None (no number: strict JSON and CSV readers have no NaN)."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _count(value: Any) -> int | None:
+    number = _number(value)
+    return None if number is None else round(number)
+
+
+def usable(findings: Sequence[Mapping[str, Any]], bounds: tuple[float, float] | None) -> bool:
+    """Whether an epoch's drop can be judged: a noise band, and enough blocks detected.
+
+    An epoch the coverage rule found too gappy (UNKNOWN, or a level held through
+    it) or one without a noise band is no measurement of the hole: its drop is
+    unknown, not the 100 % that a barcode of too few blocks (no H1 bar) gives.
+    """
+    return bounds is not None and not any(f.get("rule") == "coverage" for f in findings)
+
+
+def blank_status(site_id: str | None, level: str, reason: str) -> dict[str, Any]:
+    """A status row with every key of :data:`STATUS_KEYS`, for a site with nothing stored."""
+    row: dict[str, Any] = dict.fromkeys(STATUS_KEYS)
+    row.update(site_id=site_id, level=level, reason=reason, findings=[])
+    return row
 
 
 def site_status(
-    store: Store, site_id: str, *, max_age_s: float | None = None, now_s: float | None = None
+    store: Store,
+    site_id: str,
+    *,
+    max_age_s: float | None = None,
+    stale_level: str | None = None,
+    now_s: float | None = None,
 ) -> dict[str, Any]:
-    """The status of one site as plain data: level, reason and the numbers behind them."""
+    """The status of one site as plain data: level, reason and the numbers behind them.
+
+    Parameters
+    ----------
+    max_age_s
+        The site is stale when its latest epoch is older (default: the site's
+        ``stale_after_s`` setting).
+    stale_level
+        What a stale site reads as, one of :data:`gprwarn.core.STALE_LEVELS`
+        (default: the site's ``stale_level`` setting, ``"keep"``).
+
+    Returns
+    -------
+    dict
+        Every key of :data:`STATUS_KEYS`, None where unknown, no NaN.
+    """
     site = store.get_reference(site_id)
-    out: dict[str, Any] = {"site_id": site_id}
     if site is None:
-        out.update(level="UNKNOWN", reason=f"site {site_id!r} is not in the store", findings=[])
-        return out
+        return blank_status(site_id, "UNKNOWN", f"site {site_id!r} is not in the store")
     latest = store.latest([site_id])
     if not latest:
-        out.update(level="UNKNOWN", reason="no epoch stored for this site", findings=[])
-        return out
+        return blank_status(site_id, "UNKNOWN", "no epoch stored for this site")
     summary = latest[0]
     reference = Reference.from_dict(site[0])
     settings = WarningSettings.from_dict(site[1])
@@ -47,33 +154,65 @@ def site_status(
     now_s = time.time() if now_s is None else now_s
     age = now_s - summary.time_ns / 1e9
     limit = max_age_s if max_age_s is not None else settings.stale_after_s
+    ok = usable(findings, bounds)
+    out = blank_status(site_id, level.name, "")
     out.update(
         latest_epoch=iso_time(summary.time_ns),
         event=summary.event,
         age_s=age,
-        h1_longest_length=summary.features.get("h1_longest_length"),
+        usable=ok,
+        h1_longest_length=_number(summary.features.get("h1_longest_length")),
         # on this epoch's detected blocks: the length the drop is measured against
-        reference_h1_longest_length=reference_length(reference, obs),
+        reference_h1_longest_length=_number(reference_length(reference, obs)),
         reference_epoch=iso_time(reference.time_ns),
-        relative_drop=relative_drop(reference, obs),
+        relative_drop=_number(relative_drop(reference, obs)) if ok else None,
         noise_band_low=None if bounds is None else bounds[0],
         noise_band_high=None if bounds is None else bounds[1],
         critical_drop=None if bounds is None else settings.critical_factor * bounds[1],
-        h1_count=summary.features.get("h1_count"),
+        h1_count=_count(summary.features.get("h1_count")),
         n_missing=summary.n_missing,
         n_region=summary.n_region,
         source=summary.source,
     )
-    stale = None if limit is None else StaleRule(limit).evaluate(age, level)
-    if stale is not None:
-        level, findings = stale.level, [stale.to_dict()]
+    if limit is not None:
+        rule = StaleRule(limit, stale_level or settings.stale_level)
+        stale = rule.evaluate(age, level)
+        if stale is not None:
+            # A kept level keeps the findings that raised it, after the stale one.
+            kept = findings if stale.level == level and level != Level.UNKNOWN else []
+            level, findings = stale.level, [stale.to_dict(), *kept]
     reason = reason_of(findings, "longest H1 bar within its noise band")
-    out.update(level=level.name, reason=reason, findings=findings)
+    out.update(level=level.name, reason=reason, findings=jsonable(findings))
     return out
 
 
+def history_columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The keys of :func:`history_rows`: the fixed ones, then any other feature stored."""
+    fixed = list(_HISTORY_HEAD) + list(FEATURE_KEYS) + ["source"]
+    extra = dict.fromkeys(k for row in rows for k in row if k not in fixed)
+    return fixed[:-1] + list(extra) + fixed[-1:]
+
+
+_HISTORY_HEAD = (
+    "time",
+    "event",
+    "level",
+    "reason",
+    "usable",
+    "relative_drop",
+    "noise_band_high",
+    "sigma",
+    "n_missing",
+)
+
+
 def history_rows(store: Store, site_id: str) -> list[dict[str, Any]]:
-    """Every epoch of a site in time order: features, level and why."""
+    """Every epoch of a site in time order: features, level and why.
+
+    Every row has the same keys (:func:`history_columns`), None where a value
+    is unknown or not a number (no NaN), counts as integers; ``relative_drop``
+    is None on an epoch that is no measurement of the hole (:func:`usable`).
+    """
     site = store.get_reference(site_id)
     if site is None:
         return []
@@ -82,18 +221,24 @@ def history_rows(store: Store, site_id: str) -> list[dict[str, Any]]:
     for summary in store.summaries(site_id):
         obs = observe(summary)
         bounds = drop_band(reference, obs)
+        ok = usable(summary.findings, bounds)
         rows.append(
             {
                 "time": iso_time(summary.time_ns),
                 "event": summary.event,
                 "level": Level(summary.level).name,
                 "reason": reason_of(summary.findings),
-                "relative_drop": relative_drop(reference, obs),
+                "usable": ok,
+                "relative_drop": _number(relative_drop(reference, obs)) if ok else None,
                 "noise_band_high": None if bounds is None else bounds[1],
                 "sigma": summary.sigma,
                 "n_missing": summary.n_missing,
-                **summary.features,
+                **{
+                    k: _count(v) if k in COUNT_KEYS else _number(v)
+                    for k, v in summary.features.items()
+                },
                 "source": summary.source,
             }
         )
-    return rows
+    columns = history_columns(rows)
+    return [{k: row.get(k) for k in columns} for row in rows]
