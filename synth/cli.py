@@ -17,6 +17,7 @@ from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig
 
 
 @click.group()
+# synth ships in gprwarn's distribution: one version for both.
 @click.version_option(__version__, prog_name="synth")
 def main() -> None:
     """The synth discrete element simulator of a blast-loaded tunnel."""
