@@ -31,8 +31,9 @@ LAYERS: dict[str, int] = {
     # 1: the warning core and the store interface (stdlib only)
     "gprwarn.core": 1,
     "gprwarn.store": 1,
-    # 2: computations: the noise band, the learned rule's inputs, predictor and rule
+    # 2: computations: the noise band, movement, the learned rule's inputs, predictor and rule
     "gprwarn.noise": 2,
+    "gprwarn.movement": 2,
     "gprwarn.learn": 2,
     "gprwarn.learn.inputs": 2,
     "gprwarn.learn.predict": 2,
