@@ -115,3 +115,16 @@ def test_bad_file_exits_non_zero_with_the_survey_error(path: Path) -> None:
 def test_missing_file() -> None:
     code, _, err = run("no/such/survey.nc")
     assert code == 1 and "no/such/survey.nc" in err and "does not exist" in err
+
+
+def test_region_size_is_the_name_and_region_k_a_hidden_alias() -> None:
+    """One concept, one name: ``--region-size``, as ``gprwarn ingest`` calls it."""
+    code, out, _ = run(str(RING), "--json", "--region-size", "8")
+    assert code == 0
+    assert len(json.loads(out)["region"]["block_ids"]) == 8
+    _, old, _ = run(str(RING), "--json", "--region-k", "8")
+    assert json.loads(old) == json.loads(out)  # scripts using the old name still run
+    _, help_text, _ = run("--help")
+    assert "--region-size" in help_text and "--region-k" not in help_text
+    code, _, _ = run(str(RING), "--region-size", "8", "--region-k", "9")
+    assert code == 2

@@ -15,13 +15,20 @@ from gprwarn.cli.options import json_option
 @click.argument("file", type=click.Path(dir_okay=False))
 @json_option("Print one JSON document instead of tables.")
 @click.option(
+    "--region-size",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Region size: the K blocks nearest the opening on the reference epoch "
+    "(as for 'gprwarn ingest'). [default: 42]",
+)
+@click.option(
     "--region-k",
     type=click.IntRange(min=1),
-    default=42,
-    show_default=True,
-    help="Region size: the K blocks nearest the opening on the reference epoch.",
+    default=None,
+    hidden=True,
+    help="Deprecated name of --region-size, kept so that scripts using it still run.",
 )
-def features(file: str, as_json: bool, region_k: int) -> None:
+def features(file: str, as_json: bool, region_size: int | None, region_k: int | None) -> None:
     """Print the barcode features of every epoch in survey FILE.
 
     The region (the K blocks nearest the opening centre, or the centroid when
@@ -34,12 +41,15 @@ def features(file: str, as_json: bool, region_k: int) -> None:
     from gprwarn.site.records import survey_features
     from gprwarn.survey import read_survey
 
+    if region_size is not None and region_k is not None and region_size != region_k:
+        raise click.UsageError("give --region-size only (--region-k is its old name)")
+    size = region_size or region_k or 42
     try:
         survey = read_survey(file)
     except SurveyError as exc:
         click.echo(f"INVALID {exc}", err=True)
         raise SystemExit(1) from None
-    result = survey_features(survey, region_k=region_k)
+    result = survey_features(survey, region_size=size)
     result = {"file": file, **result}
     if as_json:
         click.echo(json.dumps(jsonable(result), indent=2, allow_nan=False))

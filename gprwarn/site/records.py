@@ -169,14 +169,14 @@ def epoch_record(
     )
 
 
-def survey_features(survey: Any, *, region_k: int = 42) -> dict[str, Any]:
+def survey_features(survey: Any, *, region_size: int = 42) -> dict[str, Any]:
     """Region, thresholds and per-epoch features of a survey, as plain Python data.
 
     Parameters
     ----------
     survey : gprwarn.survey.Survey
-    region_k : int
-        Region size.
+    region_size : int
+        Region size (``--region-size``; the JSON keeps the key ``k``).
 
     Returns
     -------
@@ -187,7 +187,7 @@ def survey_features(survey: Any, *, region_k: int = 42) -> dict[str, Any]:
     reference = reference_index(survey)
     ref_positions = survey.positions[reference]
     center = opening_center(survey, ref_positions)
-    region = select_region(ref_positions, survey.block_ids, center=center, k=region_k)
+    region = select_region(ref_positions, survey.block_ids, center=center, k=region_size)
     if center is None:
         detected = np.isfinite(ref_positions).all(axis=1)
         center = ref_positions[detected].mean(axis=0)
@@ -221,7 +221,7 @@ def survey_features(survey: Any, *, region_k: int = 42) -> dict[str, Any]:
         "site_id": survey.site_id,
         "region": {
             "reference_epoch": reference,
-            "k": region_k,
+            "k": region_size,
             "center": [float(c) for c in center],
             "block_ids": [int(b) for b in region],
         },
