@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,17 @@ _TIME_UNITS = (
     ("nanoseconds", 1),
 )
 _UNIX_EPOCH = "1970-01-01T00:00:00Z"
+
+#: What a site id must not hold: monitoring-plugin output splits on ``|``
+#: (performance data) and ``=`` (label=value), and is read line by line.
+_FORBIDDEN_IN_SITE_ID = re.compile(r"[|=\x00-\x1f\x7f]")
+_FORBIDDEN_SITE_ID_TEXT = "'|', '=', a line break or another control character"
+
+#: Plausible scales of a tunnel surveyed in metres (docs/SURVEY_FORMAT.md): the
+#: median distance from a block to its nearest neighbour, and the opening's
+#: width and height. Millimetres or centimetres labelled "m" fall far above.
+PLAUSIBLE_SPACING_M = (0.05, 50.0)
+PLAUSIBLE_OPENING_M = (0.5, 200.0)
 
 
 @dataclass(frozen=True)
@@ -174,6 +186,82 @@ def validate_survey(path: str | os.PathLike[str]) -> list[Violation]:
     return []
 
 
+def survey_warnings(survey: Survey, name: str) -> list[Violation]:
+    """What is allowed in a survey file but will not give what a person expects.
+
+    A file without any position uncertainty founds a site that is UNKNOWN for
+    ever (there is no noise band to compare a drop with); positions or an
+    opening far outside the sizes of a tunnel in metres are most likely in
+    another unit labelled ``"m"``. ``gprwarn validate`` prints these as
+    warnings and still exits 0: they are not breaches of the contract.
+
+    Parameters
+    ----------
+    survey
+        A file's content, as :func:`read_survey` returned it.
+    name
+        The file's name, for the messages.
+    """
+    out: list[Violation] = []
+    sigma_known = survey.sigma is not None and bool(np.isfinite(survey.sigma).any())
+    if survey.position_sigma is None and not sigma_known:
+        out.append(
+            Violation(
+                name,
+                "position_sigma",
+                "no position uncertainty (position_sigma or sigma): its site's noise band "
+                "cannot be estimated and every epoch will be UNKNOWN; give the file "
+                "position_sigma, or ingest it with --position-sigma S",
+            )
+        )
+    low, high = PLAUSIBLE_SPACING_M
+    spacing = _median_spacing(survey)
+    if spacing is not None and not low <= spacing <= high:
+        out.append(
+            Violation(
+                name,
+                "x/y",
+                f"blocks are {spacing:.4g} m from their nearest neighbour (median), outside "
+                f"{low:g}-{high:g} m, implausible for rock blocks around a tunnel: "
+                "are the positions in metres?",
+            )
+        )
+    if survey.opening is not None:
+        low, high = PLAUSIBLE_OPENING_M
+        for attr, size in (
+            ("tunnel_width", survey.opening.width),
+            ("tunnel_height", survey.opening.height),
+        ):
+            if not low <= size <= high:
+                out.append(
+                    Violation(
+                        name,
+                        attr,
+                        f"{size:.4g} m is outside {low:g}-{high:g} m, implausible for a "
+                        "tunnel's opening: is it in metres?",
+                    )
+                )
+    return out
+
+
+def _median_spacing(survey: Survey) -> float | None:
+    """Median nearest-neighbour distance of the best-detected epoch's blocks, or None."""
+    detected = np.asarray(np.isfinite(survey.positions).all(axis=2), dtype=bool)
+    epoch = int(np.argmax(detected.sum(axis=1)))
+    points = survey.positions[epoch][detected[epoch]]
+    if len(points) < 2:
+        return None
+    # Centred first: a site-local frame may sit millions of metres from its origin.
+    points = points - points.mean(axis=0)
+    nearest = []
+    for chunk in range(0, len(points), 512):  # bounded memory for large files
+        block = points[chunk : chunk + 512]
+        d = np.linalg.norm(block[:, None, :] - points[None, :, :], axis=2)
+        d[np.arange(len(block)), np.arange(chunk, chunk + len(block))] = np.inf
+        nearest.append(d.min(axis=1))
+    return float(np.median(np.concatenate(nearest)))
+
+
 def read_survey(path: str | os.PathLike[str]) -> Survey:
     """Read and validate a survey file.
 
@@ -209,6 +297,8 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
         breach("site_id", "global attribute is required")
     elif not isinstance(site_id, str) or not site_id.strip():
         breach("site_id", "global attribute must be a non-empty string")
+    elif _FORBIDDEN_IN_SITE_ID.search(site_id.strip()):
+        breach("site_id", f"must not contain {_FORBIDDEN_SITE_ID_TEXT}, got {site_id!r}")
 
     for dim in ("time", "block"):
         if dim not in ds.dims:
@@ -218,23 +308,18 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
     block_ids = _read_block_ids(ds, breach)
     coords = [_read_coordinate(ds, axis, breach, required=axis != "z") for axis in "xyz"]
 
-    if problems:
-        raise SurveyError(problems)
-
-    present = [c for c in coords if c is not None]
-    positions = np.stack(present, axis=-1)
-    missing = np.isnan(positions)
-    if np.any(missing.any(axis=-1) != missing.all(axis=-1)):
-        epoch = int(np.nonzero((missing.any(axis=-1) != missing.all(axis=-1)).any(axis=1))[0][0])
-        breach("x/y", f"a block must be NaN in every coordinate or none (epoch index {epoch})")
-    empty = missing.all(axis=(1, 2))
-    for index in np.nonzero(empty)[0]:
-        breach("x", f"epoch index {index} ({times[index]}) has no detected block (all NaN)")
-    if np.isinf(positions).any():
-        breach("x/y", "positions must be finite or NaN, not infinite")
+    # The positions can only be checked once their variables are sound, but the
+    # attributes below are checked whatever else is broken: every breach of a
+    # file is reported at once, not one run of the validator at a time.
+    positions = np.empty((0, 0, 2))
+    if not problems:
+        present = [c for c in coords if c is not None]
+        positions = np.stack(present, axis=-1)
+        _check_positions(positions, times, breach)
 
     sigma = _read_sigma(ds, breach)
-    position_sigma = _read_scalar_attr(ds, "position_sigma", breach, "non-negative")
+    # 0 would mean "exact": a zero-width noise band that any rounding leaves.
+    position_sigma = _read_scalar_attr(ds, "position_sigma", breach, "positive")
     events = _read_events(ds, breach)
     opening_values = [
         _read_scalar_attr(ds, a, breach, "positive" if a in OPENING_ATTRS[2:] else "any")
@@ -270,6 +355,20 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
         truth=truth,
         attrs=attrs,
     )
+
+
+def _check_positions(
+    positions: npt.NDArray[np.float64], times: npt.NDArray[np.datetime64], breach: Any
+) -> None:
+    missing = np.isnan(positions)
+    if np.any(missing.any(axis=-1) != missing.all(axis=-1)):
+        epoch = int(np.nonzero((missing.any(axis=-1) != missing.all(axis=-1)).any(axis=1))[0][0])
+        breach("x/y", f"a block must be NaN in every coordinate or none (epoch index {epoch})")
+    empty = missing.all(axis=(1, 2))
+    for index in np.nonzero(empty)[0]:
+        breach("x", f"epoch index {index} ({times[index]}) has no detected block (all NaN)")
+    if np.isinf(positions).any():
+        breach("x/y", "positions must be finite or NaN, not infinite")
 
 
 def _read_times(ds: Any, breach: Any) -> npt.NDArray[np.datetime64]:
@@ -362,8 +461,10 @@ def _read_sigma(ds: Any, breach: Any) -> npt.NDArray[np.float64] | None:
         breach("sigma", f"units must be 'm', got {var.attrs.get('units')!r}")
         return None
     values = np.asarray(var.values, dtype=np.float64)
-    if (values[np.isfinite(values)] < 0).any() or np.isinf(values).any():
-        breach("sigma", "uncertainties must be finite and non-negative (NaN for unknown)")
+    # 0 is refused as position_sigma is: a measured position is never exact.
+    if (values[np.isfinite(values)] <= 0).any() or np.isinf(values).any():
+        breach("sigma", "uncertainties must be finite and positive (NaN for unknown)")
+        return None
     return values
 
 

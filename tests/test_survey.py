@@ -35,7 +35,8 @@ EXPECTED_BREACH = {
     "time_units_not_time.nc": ("time", "CF time units"),
     "all_nan_epoch.nc": ("x", "all NaN"),
     "half_nan_block.nc": ("x/y", "NaN in every coordinate or none"),
-    "negative_position_sigma.nc": ("position_sigma", "finite and non-negative"),
+    # Issue 13: 0 is refused as well, so the rule now says "positive".
+    "negative_position_sigma.nc": ("position_sigma", "finite and positive"),
     "partial_opening.nc": ("tunnel_*", "or none"),
     "not_netcdf.nc": ("(file)", "not a readable netCDF file"),
     "truncated.nc": ("(file)", "not a readable netCDF file"),
@@ -313,3 +314,92 @@ def test_validate_command_mixed():
     assert result.exit_code == 1
     assert f"OK {GOOD[0]}" in result.output
     assert f"INVALID {broken}: block_id:" in result.output
+
+
+# ---------------------------------------------------------------- issue 13
+
+
+def _plain(**changes):
+    survey = Survey(
+        site_id="s",
+        times=np.array(["2026-01-01", "2026-01-02"], dtype="datetime64[ns]"),
+        block_ids=np.arange(6),
+        positions=np.array([[[np.cos(a) * 10, np.sin(a) * 10] for a in range(6)]] * 2),
+        position_sigma=0.02,
+        events=np.array([0, 1]),
+    )
+    return Survey(**{**survey.__dict__, **changes})
+
+
+def test_a_zero_uncertainty_is_refused_not_read_as_missing(tmp_path):
+    """0 would be "exact": a zero-width band, which the rules used to read as no sigma."""
+    path = write_survey(_plain(position_sigma=0.0), tmp_path / "zero.nc")
+    (violation,) = validate_survey(path)
+    assert violation.variable == "position_sigma" and "positive" in violation.rule
+    sigma = np.full((2, 6), 0.02)
+    sigma[1, 3] = 0.0
+    path = write_survey(_plain(position_sigma=None, sigma=sigma), tmp_path / "zero_sigma.nc")
+    (violation,) = validate_survey(path)
+    assert violation.variable == "sigma" and "positive" in violation.rule
+
+
+def test_every_breach_is_reported_at_once(tmp_path):
+    """A bad site_id does not hide a bad position_sigma or a partial opening behind it."""
+    import netCDF4
+
+    path = write_survey(_plain(), tmp_path / "two.nc")
+    with netCDF4.Dataset(path, "a") as nc:
+        nc.delncattr("site_id")
+        nc.position_sigma = -1.0
+        nc.tunnel_width = 3.0
+    variables = sorted(v.variable for v in validate_survey(path))
+    assert variables == ["position_sigma", "site_id", "tunnel_*"]
+    result = CliRunner().invoke(main, ["validate", str(path)])
+    assert result.exit_code == 1
+    lines = result.output.splitlines()
+    assert len(lines) == 3 and all(line.startswith(f"INVALID {path}: ") for line in lines)
+
+
+@pytest.mark.parametrize("site_id", ["tunnel|A", "tunnel=A", "tunnel\nA", "tunnel\rA"])
+def test_a_site_id_that_breaks_plugin_output_is_refused(tmp_path, site_id):
+    path = write_survey(_plain(site_id=site_id), tmp_path / "id.nc")
+    (violation,) = validate_survey(path)
+    assert violation.variable == "site_id" and "'|', '='" in violation.rule
+    assert "\n" not in str(violation)  # the message itself stays one line
+
+
+def test_validate_warns_without_position_uncertainty_and_still_exits_0(tmp_path):
+    path = write_survey(_plain(position_sigma=None), tmp_path / "nosigma.nc")
+    result = CliRunner().invoke(main, ["validate", str(path)])
+    assert result.exit_code == 0, result.output
+    warning = f"WARNING {path}: position_sigma: no position uncertainty"
+    assert any(line.startswith(warning) for line in result.output.splitlines()), result.output
+    assert "--position-sigma" in result.output and f"OK {path}" in result.output
+    # A file that gives it is not warned about.
+    good = CliRunner().invoke(main, ["validate", str(GOOD[0])])
+    assert "WARNING" not in good.output
+
+
+def test_validate_warns_on_millimetres_labelled_metres(tmp_path):
+    ring = read_survey(DATA / "good" / "ring.nc")
+    assert ring.opening is not None
+    o = ring.opening
+    in_mm = Survey(
+        **{
+            **ring.__dict__,
+            "positions": ring.positions * 1000,
+            "opening": Opening(o.center_x, o.center_y, o.width * 1000, o.height * 1000),
+        }
+    )
+    path = write_survey(in_mm, tmp_path / "mm.nc")
+    result = CliRunner().invoke(main, ["validate", str(path)])
+    assert result.exit_code == 0, result.output
+    warned = {line.split(": ")[1] for line in result.output.splitlines() if "WARNING" in line}
+    assert warned == {"x/y", "tunnel_width", "tunnel_height"}, result.output
+    assert "are the positions in metres?" in result.output
+
+
+def test_the_format_doc_says_sigma_needs_units():
+    doc = (Path(__file__).parent.parent / "docs" / "SURVEY_FORMAT.md").read_text()
+    (row,) = [line for line in doc.splitlines() if line.startswith("| `sigma(time, block)`")]
+    assert 'units = "m"' in row

@@ -25,6 +25,9 @@ The study's criterion, made robust (docs/MONITORING.md explains the numbers):
     reference by more than ``count_margin`` (loosened rock opens holes).
 ``coverage``
     UNKNOWN when too many region blocks were not detected to trust the rest.
+``noise_band``
+    UNKNOWN when the noise band is so wide that the drop rule's CRITICAL line
+    lies beyond a meaningful drop: the site cannot see a convergence.
 ``stale``
     UNKNOWN in ``status`` when the latest survey is older than allowed
     (:class:`StaleRule`, judged against the clock, not the history).
@@ -204,6 +207,47 @@ class HoleCountRule(Rule):
         return None
 
 
+#: The deepest drop of the longest H1 bar a site's CRITICAL line may lie at
+#: (``critical_factor`` times the band's upper edge) for the drop rule to see a
+#: convergence before collapse: 30 % is about 3 m of wall convergence around
+#: the tests' 20 m opening, three times the 1 m that CRITICAL must come before
+#: (docs/MONITORING.md). Complete references at 2 cm give 1-2 % bands.
+MAX_CRITICAL_DROP = 0.3
+
+
+@dataclass(frozen=True)
+class NoiseBandRule(Rule):
+    """UNKNOWN when the noise band is too wide for the drop rule to see a convergence.
+
+    A reference measured too coarsely, or held by too few blocks, gives a band
+    so wide that its CRITICAL line lies beyond :data:`MAX_CRITICAL_DROP`; an
+    epoch inside it is not OK but unknown, and says so. A drop beyond the wide
+    band is still the drop rule's WARNING or CRITICAL, which rank above.
+    """
+
+    critical_factor: float = 3.0
+    max_critical_drop: float = MAX_CRITICAL_DROP
+    name: str = "noise_band"
+
+    def evaluate(
+        self, reference: Reference, history: Sequence[Observation], index: int
+    ) -> Finding | None:
+        bounds = drop_band(reference, history[index])
+        if bounds is None:
+            return None  # the drop rule says there is no band at all
+        critical = self.critical_factor * bounds[1]
+        if critical <= self.max_critical_drop:
+            return None
+        return Finding(
+            self.name,
+            Level.UNKNOWN,
+            f"noise band {bounds[1]:.2%} too wide: CRITICAL only beyond a {critical:.0%} drop "
+            f"(at most {self.max_critical_drop:.0%}); a convergence inside it cannot be seen",
+            critical,
+            self.max_critical_drop,
+        )
+
+
 @dataclass(frozen=True)
 class StaleRule:
     """UNKNOWN when a site's latest survey is older than ``max_age_s`` seconds.
@@ -237,6 +281,7 @@ _FACTORIES: dict[str, RuleFactory] = {
     "h1_drop": lambda s: H1DropRule(s.critical_factor),
     "h1_trend": lambda s: H1TrendRule(s.trend_epochs),
     "h1_count": lambda s: None if s.count_margin is None else HoleCountRule(s.count_margin),
+    "noise_band": lambda s: NoiseBandRule(s.critical_factor),
 }
 
 

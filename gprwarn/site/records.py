@@ -24,8 +24,10 @@ from gprwarn.core import (
     drop_band,
     relative_drop,
 )
+from gprwarn.exceptions import SurveyError
 from gprwarn.noise import estimate_drop_std, estimate_noise_band
 from gprwarn.store import EpochRecord, SiteRecord
+from gprwarn.survey import Violation
 from gprwarn.topology import barcodes, features, region_cloud, select_region
 
 
@@ -51,8 +53,56 @@ def opening_center(
     return center
 
 
-def new_site(survey: Any, settings: WarningSettings) -> SiteRecord:
-    """Choose the reference epoch, the region and the noise band of a site seen first here."""
+#: Fewest blocks a Rips complex can hold a loop with: three always fill a triangle.
+MIN_LOOP_BLOCKS = 4
+#: Widest angle, seen from the opening's centre, between neighbouring region
+#: blocks of a 2-D reference (docs/MONITORING.md): across a gap of a quarter
+#: turn the opening's loop is born at 1.41 R and dies at about 1.73 R, so less
+#: than a fifth of a whole ring's bar is left, no longer than the small loops
+#: between neighbouring blocks, which then pass for the opening's hole.
+MAX_REFERENCE_GAP_DEG = 90.0
+
+
+def is_reference_file(survey: Any) -> bool:
+    """Whether a file's reference epoch would found its site: it has event 0, or no events.
+
+    A file whose epochs are all later events founds a site only when no file
+    with its event 0 ever arrives.
+    """
+    return survey.events is None or bool((survey.events == 0).any())
+
+
+def reference_problems(survey: Any, settings: WarningSettings, name: str) -> list[Violation]:
+    """Why the file's reference epoch cannot found a site that can be watched; [] when it can.
+
+    The checks :func:`new_site` runs (and ``gprwarn validate`` with it), each a
+    :class:`~gprwarn.survey.Violation` naming the file, the positions and the rule:
+
+    - coverage: no more of the blocks nearest the opening undetected than the
+      coverage rule allows a later epoch (``max_missing_fraction``); a block
+      undetected in the reference is placed where the file's nearest epoch in
+      time saw it, and one the file never locates counts as in the region
+      when fewer blocks than the region holds are located;
+    - a loop around the opening: at least :data:`MIN_LOOP_BLOCKS` region
+      blocks, in 2-D no gap wider than :data:`MAX_REFERENCE_GAP_DEG` around
+      the opening's centre, and an H1 bar at all.
+
+    Parameters
+    ----------
+    survey : gprwarn.survey.Survey
+    settings
+        The new site's settings (its region size and coverage limit).
+    name
+        The file's name, for the messages.
+    """
+    index, positions, _, cloud = _reference_region(survey, settings)
+    return _reference_problems(survey, settings, index, positions, cloud, name)
+
+
+def _reference_region(
+    survey: Any, settings: WarningSettings
+) -> tuple[int, npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """The reference epoch, its positions, the region's block ids and its detected cloud."""
     index = reference_index(survey)
     positions = survey.positions[index]
     detected = int(np.isfinite(positions).all(axis=1).sum())
@@ -62,6 +112,106 @@ def new_site(survey: Any, settings: WarningSettings) -> SiteRecord:
         dtype=np.int64,
     )
     cloud, _ = region_cloud(positions, survey.block_ids, region_ids)
+    return index, positions, region_ids, np.asarray(cloud, dtype=np.float64)
+
+
+def _reference_problems(
+    survey: Any,
+    settings: WarningSettings,
+    index: int,
+    positions: npt.NDArray[np.float64],
+    cloud: npt.NDArray[np.float64],
+    name: str,
+) -> list[Violation]:
+    variable = "x/y" if survey.dims == 2 else "x/y/z"
+    when = np.datetime_as_string(survey.times[index], unit="s")
+    event = "" if survey.events is None else f", event {int(survey.events[index])}"
+    head = f"as the reference of site {survey.site_id!r} (epoch {when}Z{event}): "
+    problems: list[Violation] = []
+
+    def breach(rule: str) -> None:
+        problems.append(Violation(name, variable, head + rule))
+
+    center = opening_center(survey, positions)
+    detected_ref = np.isfinite(positions).all(axis=1)
+    if center is None:
+        center = positions[detected_ref].mean(axis=0)
+
+    missing, size = _reference_coverage(survey, index, center, settings.region_size)
+    limit = settings.max_missing_fraction
+    if missing / max(size, 1) > limit:
+        breach(
+            f"{missing} of the {size} blocks nearest the opening are undetected, more than "
+            f"{limit:.0%} (the coverage rule): a site founded on it would not see its hole; "
+            "survey the reference again, or ingest a more complete event 0 first"
+        )
+    loop = "no loop around the opening: "
+    if len(cloud) < MIN_LOOP_BLOCKS:
+        breach(
+            f"{loop}its region has {len(cloud)} block{'s' * (len(cloud) != 1)} (the "
+            f"{settings.region_size} nearest the opening, --region-size; "
+            f"{int(detected_ref.sum())} detected), a loop needs at least {MIN_LOOP_BLOCKS} "
+            "all round the opening"
+        )
+        return problems
+    if survey.dims == 2:
+        gap = _widest_gap_deg(cloud, center)
+        if gap > MAX_REFERENCE_GAP_DEG:
+            breach(
+                f"{loop}its {len(cloud)} region blocks leave a {gap:.0f} degree gap around "
+                f"its centre (at most {MAX_REFERENCE_GAP_DEG:.0f}); the blocks must ring the "
+                "opening, a survey of the crown only cannot be watched (docs/MONITORING.md)"
+            )
+    length = float(features(barcodes(cloud, maxdim=1))["h1_longest_length"])
+    if not (math.isfinite(length) and length > 0):
+        breach(
+            f"{loop}its {len(cloud)} region blocks ring no hole (no H1 bar); a loop needs "
+            f"at least {MIN_LOOP_BLOCKS} blocks all round the opening, not on a line"
+        )
+    return problems
+
+
+def _reference_coverage(
+    survey: Any, index: int, center: npt.NDArray[np.float64], region_size: int
+) -> tuple[int, int]:
+    """(undetected, size) of the region the reference would have had with every block seen."""
+    seen = np.isfinite(survey.positions).all(axis=2)  # (epochs, blocks)
+    n_blocks = survey.n_blocks
+    size = min(region_size, n_blocks)
+    # Each block where the file saw it nearest in time to the reference.
+    times = survey.times.astype("datetime64[ns]").astype(np.int64)
+    distance = np.abs(times - times[index]).astype(np.float64)
+    cost = np.where(seen, distance[:, None], np.inf)
+    nearest = np.argmin(cost, axis=0)
+    columns = np.arange(n_blocks)
+    located = np.isfinite(cost[nearest, columns])
+    where = survey.positions[nearest, columns]
+    radius = np.linalg.norm(where[located] - center[None, :], axis=1)
+    order = np.argsort(radius, kind="stable")[:size]
+    undetected = int((~seen[index][np.nonzero(located)[0][order]]).sum())
+    return undetected + max(size - len(order), 0), size
+
+
+def _widest_gap_deg(cloud: npt.NDArray[np.float64], center: npt.NDArray[np.float64]) -> float:
+    """The widest angle between neighbouring blocks of a 2-D cloud, seen from ``center``."""
+    angles = np.sort(np.arctan2(cloud[:, 1] - center[1], cloud[:, 0] - center[0]))
+    gaps = np.diff(np.r_[angles, angles[0] + 2 * np.pi])
+    return float(np.degrees(gaps.max()))
+
+
+def new_site(survey: Any, settings: WarningSettings, name: str = "(survey)") -> SiteRecord:
+    """Choose the reference epoch, the region and the noise band of a site seen first here.
+
+    Raises
+    ------
+    SurveyError
+        Listing :func:`reference_problems`: a reference that rings no loop
+        around the opening, or misses too many of its blocks, founds no site.
+    """
+    index, positions, region_ids, cloud = _reference_region(survey, settings)
+    problems = _reference_problems(survey, settings, index, positions, cloud, name)
+    if problems:
+        raise SurveyError(problems)
     reference_features = features(barcodes(cloud, maxdim=1))
     sigma = survey.uncertainty(index)
     band = None
@@ -78,7 +228,7 @@ def new_site(survey: Any, settings: WarningSettings) -> SiteRecord:
         band=band,
         long_threshold=float(reference_features["long_threshold"]),
         filter_value=float(reference_features["filter_value"]),
-        region_positions=_region_positions(positions, survey.block_ids, region_ids).tolist(),
+        region_positions=region_positions(positions, survey.block_ids, region_ids).tolist(),
     )
     return SiteRecord(
         site_id=survey.site_id,
@@ -89,12 +239,15 @@ def new_site(survey: Any, settings: WarningSettings) -> SiteRecord:
     )
 
 
-def _region_positions(
+def region_positions(
     positions: npt.NDArray[np.float64],
     block_ids: npt.NDArray[np.int64],
     region_ids: npt.NDArray[np.int64],
 ) -> npt.NDArray[np.float64]:
-    """The region's positions in region order, NaN for blocks absent from the file."""
+    """The region's positions in region order, NaN for blocks absent from the file.
+
+    What the store keeps of an epoch (``EpochRecord.region_positions``).
+    """
     order = np.argsort(block_ids)
     where = np.searchsorted(block_ids[order], region_ids)
     where = np.clip(where, 0, len(block_ids) - 1)
@@ -131,10 +284,10 @@ def epoch_record(
         "filter_value": reference.get("filter_value"),
     }
     feats = features(diagrams, **thresholds) if len(cloud) else {}
-    region_positions = _region_positions(positions, survey.block_ids, site.region_ids)
+    epoch_positions = region_positions(positions, survey.block_ids, site.region_ids)
     if n_missing and len(cloud) and reference.get("region_positions") is not None:
         same_blocks = _same_blocks(
-            np.asarray(reference["region_positions"], dtype=np.float64), region_positions
+            np.asarray(reference["region_positions"], dtype=np.float64), epoch_positions
         )
         length_ref = float(features(barcodes(same_blocks))["h1_longest_length"])
         feats[SAME_BLOCKS_REFERENCE] = length_ref
@@ -161,7 +314,7 @@ def epoch_record(
         file_hash=content_hash,
         event=None if survey.events is None else int(survey.events[index]),
         sigma=survey.uncertainty(index),
-        region_positions=region_positions,
+        region_positions=epoch_positions,
         n_missing=int(n_missing),
         diagrams=[np.asarray(d, dtype=np.float64) for d in diagrams[:2]],
         features={k: float(v) for k, v in feats.items()},
