@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import sqlite3
 from pathlib import Path
@@ -553,3 +554,75 @@ def test_interleave_takes_directories_in_turn_keeping_their_order():
     out = _interleave(files)
     assert out == ["a/1.nc", "b/1.nc", "c/1.nc", "a/2.nc", "c/2.nc", "a/3.nc"]
     assert sorted(out) == sorted(files) and _interleave([]) == []
+
+
+# ---------------------------------------------------------------- issue 13
+
+
+def _without_sigma(survey: Survey) -> Survey:
+    return dataclasses.replace(survey, position_sigma=None)
+
+
+def test_position_sigma_is_used_only_where_the_file_gives_none(tmp_path):
+    from click.testing import CliRunner
+
+    from gprwarn.cli import main
+
+    bare = write_survey(_without_sigma(site_survey(site_id="bare")), tmp_path / "bare.nc")
+    own = write_survey(site_survey(site_id="own", sigma=0.03), tmp_path / "own.nc")
+    db = tmp_path / "db.sqlite"
+    args = ["ingest", "--db", str(db), "--model", "none", "--position-sigma", "0.02"]
+    result = CliRunner().invoke(main, [*args, str(bare), str(own)])
+    assert result.exit_code == 0, result.output
+    with open_store(db) as store:
+        bare_epochs, own_epochs = store.epochs("bare"), store.epochs("own")
+        assert store.get_site("bare").reference["band"] is not None
+        assert {Level(s.level) for s in store.summaries("bare")} == {Level.OK}
+    assert {e.sigma for e in bare_epochs} == {0.02}  # stored per epoch, as the file's would be
+    assert {e.sigma for e in own_epochs} == {0.03}  # the file's own wins
+    # The same epoch as if the file had said position_sigma = 0.02 itself.
+    said = dataclasses.replace(_without_sigma(site_survey(site_id="bare")), position_sigma=0.02)
+    assert [e.digest for e in bare_epochs] == [said.epoch_digest(i) for i in range(3)]
+    # Without the option the same file founds a site that can never leave UNKNOWN.
+    with open_store(tmp_path / "other.sqlite") as store:
+        ingest_file(store, bare, settings=FAST)
+        assert {Level(s.level) for s in store.summaries("bare")} == {Level.UNKNOWN}
+    result = CliRunner().invoke(main, [*args[:-1], "0", str(bare)])
+    assert result.exit_code == 2  # 0 is "exact", refused as in a file
+
+
+def test_a_conflict_names_the_variables_that_differ(tmp_path):
+    survey = site_survey(convergence=(0.0, 0.0, 0.0))
+    db = tmp_path / "db.sqlite"
+    with open_store(db) as store:
+        ingest_file(store, write_survey(survey, tmp_path / "first.nc"), settings=FAST)
+    other_sigma = dataclasses.replace(survey, position_sigma=0.03)
+    other_event = dataclasses.replace(survey, events=survey.events + 1)
+    other_rock = site_survey(convergence=(0.0, 0.0, 0.0), seed=5)
+    cases = {"sigma": other_sigma, "event": other_event, "rock": other_rock}
+    named = {}
+    with open_store(db) as store:
+        for case, changed in cases.items():
+            result = ingest_file(
+                store, write_survey(changed, tmp_path / f"{case}.nc"), settings=FAST
+            )
+            assert result.status == REJECTED and "--replace" in result.message
+            named[case] = result.message.split(": ")[1]
+    assert named == {"sigma": "position_sigma", "event": "event", "rock": "x/y"}
+
+
+def test_each_breach_of_a_rejected_file_is_its_own_line(tmp_path):
+    import netCDF4
+    from click.testing import CliRunner
+
+    from gprwarn.cli import main
+
+    path = write_survey(site_survey(), tmp_path / "two.nc")
+    with netCDF4.Dataset(path, "a") as nc:
+        nc.delncattr("site_id")
+        nc.position_sigma = -1.0
+    result = CliRunner().invoke(main, ["ingest", "--db", str(tmp_path / "db.sqlite"), str(path)])
+    assert result.exit_code == 1
+    rejected = [line for line in result.stderr.splitlines() if line.startswith("REJECTED")]
+    assert rejected == [f"REJECTED {v}" for v in validate_survey(path)]
+    assert len(rejected) == 2

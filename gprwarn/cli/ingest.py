@@ -57,6 +57,14 @@ from gprwarn.cli.options import db_option, jobs_option
     help="Learned model joining the rules for a new site: a model file (gprwarn train), "
     "'default' for the shipped one, or 'none' for the rules alone.",
 )
+@click.option(
+    "--position-sigma",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    metavar="S",
+    help="Position uncertainty in metres for files that give none (no position_sigma); "
+    "a file's own always wins.",
+)
 @click.option("-q", "--quiet", is_flag=True, help="Print only rejections and the summary.")
 def ingest(
     paths: tuple[str, ...],
@@ -68,6 +76,7 @@ def ingest(
     critical_factor: float,
     count_margin: float | None,
     model: str,
+    position_sigma: float | None,
     quiet: bool,
 ) -> None:
     """Ingest survey files, directories (every *.nc below) and globs into the store.
@@ -115,11 +124,23 @@ def ingest(
         if tty:
             with click.progressbar(length=len(files), label="ingest", show_pos=True) as bar:
                 ingest_paths(
-                    db, files, replace=replace, jobs=jobs, settings=settings, on_result=on_result
+                    db,
+                    files,
+                    replace=replace,
+                    jobs=jobs,
+                    settings=settings,
+                    on_result=on_result,
+                    position_sigma=position_sigma,
                 )
         else:
             ingest_paths(
-                db, files, replace=replace, jobs=jobs, settings=settings, on_result=on_result
+                db,
+                files,
+                replace=replace,
+                jobs=jobs,
+                settings=settings,
+                on_result=on_result,
+                position_sigma=position_sigma,
             )
     except StoreError as exc:
         click.echo(f"gprwarn ingest: {exc}", err=True)

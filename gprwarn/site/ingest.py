@@ -19,6 +19,7 @@ order from the earliest epoch the file added.
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import hashlib
 import os
@@ -32,7 +33,7 @@ import numpy as np
 from gprwarn.core import WarningSettings
 from gprwarn.exceptions import PlainFileError, SurveyError
 from gprwarn.site.assess import reevaluate
-from gprwarn.site.records import epoch_record, new_site
+from gprwarn.site.records import epoch_record, new_site, region_positions
 from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db_path
 from gprwarn.survey import read_survey
 
@@ -49,7 +50,8 @@ class FileResult:
     ``status`` is ``"stored"`` (at least one epoch written, or all epochs were
     already there), ``"unchanged"`` (the same bytes were ingested before) or
     ``"rejected"`` (nothing of the file was stored; ``message`` says why,
-    naming the file, the field and the rule).
+    naming the file, the field and the rule; ``breaches`` has each breach of
+    a file that breaks several rules).
     """
 
     path: str
@@ -59,11 +61,12 @@ class FileResult:
     skipped: int = 0
     replaced: int = 0
     message: str = ""
+    breaches: tuple[str, ...] = ()
 
     def line(self) -> str:
-        """One line for a person or a log."""
+        """What to print for a person or a log: one line, one per breach for a rejection."""
         if self.status == REJECTED:
-            return f"REJECTED {self.message}"
+            return "\n".join(f"REJECTED {b}" for b in self.breaches or (self.message,))
         if self.status == UNCHANGED:
             return f"unchanged {self.path}: {self.message}"
         parts = [f"{self.stored} epoch{'s' * (self.stored != 1)} stored"]
@@ -137,6 +140,7 @@ def ingest_file(
     replace: bool = False,
     settings: WarningSettings | None = None,
     defer_new_site: bool = False,
+    position_sigma: float | None = None,
 ) -> FileResult:
     """Ingest one survey file in one transaction; never raises for a bad file.
 
@@ -152,6 +156,9 @@ def ingest_file(
         Do not create a site from a file without an ``event = 0`` epoch; return
         ``"deferred"`` instead. A parallel batch uses it so that the site's
         reference is its event-0 epoch whichever worker finishes first.
+    position_sigma
+        Position uncertainty (m) for a file that gives none (no
+        ``position_sigma`` attribute); a file's own is always used.
     """
     name = os.fspath(path)
     settings = settings or WarningSettings()
@@ -166,7 +173,11 @@ def ingest_file(
     try:
         survey = read_survey(name)
     except SurveyError as exc:
-        return FileResult(name, REJECTED, message="; ".join(str(v) for v in exc.violations))
+        return _invalid(name, None, exc)
+    if position_sigma is not None and survey.position_sigma is None:
+        # Only where the file gives none: an epoch with its own sigma keeps it
+        # (Survey.uncertainty), and the digest covers it as the file's would be.
+        survey = dataclasses.replace(survey, position_sigma=float(position_sigma))
 
     if (
         defer_new_site
@@ -180,7 +191,7 @@ def ingest_file(
         for _attempt in range(5):
             site = store.get_site(survey.site_id)
             if site is None:
-                site = new_site(survey, settings)
+                site = new_site(survey, settings, name)
             else:
                 _refuse_an_older_baseline(survey, site, times, name)
             todo = _plan(store, survey, site, times, digests, name, replace)
@@ -202,6 +213,8 @@ def ingest_file(
         raise _Rejected(f"{name}: site_id: site {survey.site_id!r} kept changing; try again")
     except _Rejected as exc:
         return FileResult(name, REJECTED, site_id=survey.site_id, message=exc.message)
+    except SurveyError as exc:  # a reference that cannot found a site (new_site)
+        return _invalid(name, survey.site_id, exc)
     except PlainFileError as exc:
         # The site's own learned model (a per-site setting) cannot be loaded: the
         # transaction rolled back, so nothing of this file is stored, and the batch
@@ -211,6 +224,11 @@ def ingest_file(
             "(restore the model file the site names)"
         )
         return FileResult(name, REJECTED, site_id=survey.site_id, message=message)
+
+
+def _invalid(name: str, site_id: str | None, exc: SurveyError) -> FileResult:
+    lines = tuple(str(v) for v in exc.violations)
+    return FileResult(name, REJECTED, site_id=site_id, message="; ".join(lines), breaches=lines)
 
 
 def _plan(
@@ -229,7 +247,7 @@ def _plan(
         if t in stored and stored[t][0] == digest:
             continue
         if t in stored and not replace:
-            raise _Rejected(_conflict(name, survey, i, stored[t][1]))
+            raise _Rejected(_conflict(store, site, name, survey, i, stored[t][1]))
         todo.append(i)
     return todo
 
@@ -260,12 +278,40 @@ def _refuse_an_older_baseline(
     )
 
 
-def _conflict(name: str, survey: Any, index: int, other: str) -> str:
+def _conflict(
+    store: Store, site: SiteRecord, name: str, survey: Any, index: int, other: str
+) -> str:
     when = np.datetime_as_string(survey.times[index], unit="s")
+    changed = ", ".join(_changed_variables(store, site, survey, index))
     return (
-        f"{name}: x/y: epoch {when}Z of site {survey.site_id!r} is already stored with "
+        f"{name}: {changed}: epoch {when}Z of site {survey.site_id!r} is already stored with "
         f"different content (from {other}); use --replace to replace it"
     )
+
+
+def _changed_variables(store: Store, site: SiteRecord, survey: Any, index: int) -> list[str]:
+    """The file's variables that differ from the stored epoch, as far as the store can tell.
+
+    The store keeps the region's positions, the epoch's uncertainty and its
+    event; a difference elsewhere (a block outside the region, the block list)
+    is named as such. Only a refused file pays for reading the stored epoch.
+    """
+    time_ns = int(survey.times[index].astype("datetime64[ns]").astype(np.int64))
+    stored = next((e for e in store.epochs(site.site_id) if e.time_ns == time_ns), None)
+    coords = "x/y" if survey.dims == 2 else "x/y/z"
+    if stored is None:  # gone since the digests were read: say what a digest covers
+        return [coords]
+    changed = []
+    positions = region_positions(survey.positions[index], survey.block_ids, site.region_ids)
+    if not np.array_equal(np.asarray(stored.region_positions), positions, equal_nan=True):
+        changed.append(coords)
+    if stored.sigma != survey.uncertainty(index):
+        own = survey.sigma is not None and bool(np.isfinite(survey.sigma[index]).any())
+        changed.append("sigma" if own else "position_sigma")
+    event = None if survey.events is None else int(survey.events[index])
+    if stored.event != event:
+        changed.append("event")
+    return changed or [f"block_id/{coords} (blocks outside the site's region)"]
 
 
 def _commit(
@@ -298,7 +344,8 @@ def _commit(
                     continue
                 if not replace:
                     index = times.index(r.time_ns)
-                    raise _Rejected(_conflict(name, survey, index, stored[r.time_ns][1]))
+                    other = stored[r.time_ns][1]
+                    raise _Rejected(_conflict(store, site, name, survey, index, other))
                 replaced += 1
             fresh.append(r)
         if fresh:
@@ -323,10 +370,13 @@ _WORKER_STORE: Store | None = None
 _WORKER_OPTIONS: dict[str, Any] = {}
 
 
-def _worker_init(db: str, replace: bool, settings: dict[str, Any]) -> None:
+def _worker_init(
+    db: str, replace: bool, settings: dict[str, Any], position_sigma: float | None = None
+) -> None:
     global _WORKER_STORE
     _WORKER_STORE = open_store(db)
     _WORKER_OPTIONS.update(replace=replace, settings=WarningSettings.from_dict(settings))
+    _WORKER_OPTIONS.update(position_sigma=position_sigma)
 
 
 def _worker_ingest(path: str, defer_new_site: bool) -> FileResult:
@@ -342,6 +392,7 @@ def ingest_paths(
     jobs: int = 1,
     settings: WarningSettings | None = None,
     on_result: Callable[[FileResult], None] | None = None,
+    position_sigma: float | None = None,
 ) -> list[FileResult]:
     """Ingest files, directories and globs into the store at ``db``.
 
@@ -355,6 +406,8 @@ def ingest_paths(
         lock serialises their short transactions.
     on_result
         Called with each file's result as it completes (progress reporting).
+    position_sigma
+        Position uncertainty (m) for the files that give none.
 
     Returns
     -------
@@ -379,14 +432,27 @@ def ingest_paths(
             deferred = []
             for path in files:
                 result = ingest_file(
-                    store, path, replace=replace, settings=settings, defer_new_site=True
+                    store,
+                    path,
+                    replace=replace,
+                    settings=settings,
+                    defer_new_site=True,
+                    position_sigma=position_sigma,
                 )
                 if result.status == DEFERRED:
                     deferred.append(path)
                 else:
                     done(result)
             for path in deferred:
-                done(ingest_file(store, path, replace=replace, settings=settings))
+                done(
+                    ingest_file(
+                        store,
+                        path,
+                        replace=replace,
+                        settings=settings,
+                        position_sigma=position_sigma,
+                    )
+                )
         return results
 
     import multiprocessing
@@ -408,7 +474,7 @@ def ingest_paths(
     for key in _BLAS_THREADS:
         os.environ.setdefault(key, "1")
     try:
-        _parallel(context, jobs, db_path, replace, settings, files, done)
+        _parallel(context, jobs, db_path, replace, settings, files, done, position_sigma)
     finally:
         for key, value in saved.items():
             if value is None:
@@ -426,6 +492,7 @@ def _parallel(
     settings: WarningSettings,
     files: list[str],
     done: Callable[[FileResult], None],
+    position_sigma: float | None = None,
 ) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -433,7 +500,7 @@ def _parallel(
         max_workers=jobs,
         mp_context=context,
         initializer=_worker_init,
-        initargs=(db_path, replace, settings.to_dict()),
+        initargs=(db_path, replace, settings.to_dict(), position_sigma),
     ) as pool:
         # Two passes: a file that would found a site on an epoch other than its
         # event 0 waits until every other file is in, so the reference does not
