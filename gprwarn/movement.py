@@ -95,13 +95,23 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
 import numpy.typing as npt
 from scipy import special
+
+# The codes, their reasons and describe_unusable live in the core (stdlib only),
+# where the movement rule reads them from the stored features.
+from gprwarn.core.state import (
+    DEGENERATE,
+    FEW_ANCHORS,
+    FEW_BLOCKS,
+    NO_CONSENSUS,
+    NO_SIGMA,
+    USABLE,
+)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -134,25 +144,6 @@ MAX_ROTATION_SE_DEG: Final = 0.5
 #: seed): with 30 % of anchors moved, all 32 contain a moved one with
 #: probability 1e-9 in 2-D and 1e-6 in 3-D.
 SUBSETS: Final = 32
-#: Bound on ``move_convergence_z``: 4 standard deviations of N(0, 1).
-CONVERGENCE_Z: Final = 4.0
-
-# ``move_unusable`` codes; 0 is usable. Floats in the stored features.
-USABLE: Final = 0
-NO_SIGMA: Final = 1
-FEW_ANCHORS: Final = 2
-DEGENERATE: Final = 3
-NO_CONSENSUS: Final = 4
-FEW_BLOCKS: Final = 5
-
-#: What each ``move_unusable`` code means, for a finding.
-UNUSABLE_REASONS: Final[dict[int, str]] = {
-    NO_SIGMA: "no position uncertainty: movement cannot be compared with its noise",
-    FEW_ANCHORS: "too few far-field anchors to register the survey on the reference",
-    DEGENERATE: "the anchors are collinear or clustered: the survey's rotation is not determined",
-    NO_CONSENSUS: "the anchors agree on no one rigid motion: the survey cannot be registered",
-    FEW_BLOCKS: "fewer than 3 region blocks detected in both epochs",
-}
 
 
 def max_z_threshold(k: int, dims: int, p: float = FALSE_ALARM_P) -> float:
@@ -649,26 +640,6 @@ def movement_statistics(
     values["move_convergence_z"] = values["move_convergence"] / (s * math.sqrt(1 / kc + shared))
     values["move_unusable"] = float(USABLE)
     return Movement(values)
-
-
-def describe_unusable(values: Mapping[str, float]) -> str:
-    """The reason stored ``values`` of :func:`movement_statistics` are unusable, "" if usable.
-
-    Standard library only, so a rule that reads stored features can give it.
-    """
-    code = values.get("move_unusable", math.nan)
-    if code == USABLE:
-        return ""
-    if not isinstance(code, (int, float)) or not math.isfinite(code):
-        return "no movement statistics stored"
-    text = UNUSABLE_REASONS.get(int(code), f"movement unusable (code {code})")
-    anchors = values.get("reg_anchors", math.nan)
-    blocks = values.get("move_blocks", math.nan)
-    if int(code) in (FEW_ANCHORS, NO_CONSENSUS, DEGENERATE) and math.isfinite(anchors):
-        text += f" ({int(anchors)} anchors kept)"
-    if int(code) == FEW_BLOCKS and math.isfinite(blocks):
-        text += f" ({int(blocks)} detected)"
-    return text
 
 
 def _points(points: npt.ArrayLike, name: str) -> FloatArray:

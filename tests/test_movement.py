@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gprwarn import movement as mv
+from gprwarn.core.state import CONVERGENCE_Z, describe_unusable
 
 pytestmark = pytest.mark.usefixtures("single_threaded_blas")
 
@@ -73,7 +74,7 @@ def test_max_z_threshold_in_3d_satisfies_the_chi3_tail():
 def test_the_42_block_thresholds_are_near_bonferronis():
     assert mv.MOVE_MAX_Z_2D == pytest.approx(math.sqrt(2 * math.log(42 * 15000)), abs=1e-4)
     assert 5.3 < mv.MOVE_MAX_Z_3D < 5.6
-    assert math.erfc(mv.CONVERGENCE_Z / math.sqrt(2)) / 2 == pytest.approx(3.17e-5, rel=0.01)
+    assert math.erfc(CONVERGENCE_Z / math.sqrt(2)) / 2 == pytest.approx(3.17e-5, rel=0.01)
 
 
 @pytest.mark.parametrize("dims", [1, 2, 3])
@@ -370,7 +371,7 @@ def test_a_rigid_frame_error_alone_leaves_noise_level_movement(dims):
     assert got.usable and got.values["move_unusable"] == 0
     assert got.values["move_max_z"] < mv.max_z_threshold(42, dims)
     assert got.values["move_max"] < 6 * math.sqrt(2) * sigma
-    assert abs(got.values["move_convergence_z"]) < mv.CONVERGENCE_Z
+    assert abs(got.values["move_convergence_z"]) < CONVERGENCE_Z
     # Unregistered, the frame error of decimetres would be the largest "movement".
     raw = np.linalg.norm(cur_r - ref_r, axis=1).max()
     assert raw > 0.25 > 2 * got.values["move_max"]
@@ -407,7 +408,7 @@ def test_a_uniform_convergence_of_c_metres_reads_c(dims):
     noise = math.sqrt(2) * sigma / math.sqrt(42)
     assert got["move_convergence"] == pytest.approx(c, abs=4 * noise)
     # 0.05 m in 42 blocks of 0.028 m noise: far past the 4-sigma bound.
-    assert got["move_convergence_z"] > 2 * mv.CONVERGENCE_Z  # expected 11.5
+    assert got["move_convergence_z"] > 2 * CONVERGENCE_Z  # expected 11.5
     # Noise-free, the convergence is c exactly and every block moved by c.
     ref_a, cur_a, ref_r, cur_r = epoch(rng, dims, 0.0, region_motion=converge)
     exact = mv.movement_statistics(
@@ -469,8 +470,8 @@ def test_fewer_than_three_region_blocks_are_unusable_with_the_reason():
     assert all(math.isnan(got.values[k]) for k in ("move_max", "move_max_z", "move_convergence_z"))
     # The registration itself was fine: what it did is still reported.
     assert math.isfinite(got.values["reg_shift_x"])
-    assert "fewer than 3 region blocks" in mv.describe_unusable(got.values)
-    assert "(2 detected)" in mv.describe_unusable(got.values)
+    assert "fewer than 3 region blocks" in describe_unusable(got.values)
+    assert "(2 detected)" in describe_unusable(got.values)
 
 
 @pytest.mark.parametrize("sigma", [None, 0.0, math.nan])
@@ -491,9 +492,9 @@ def test_a_refused_registration_gives_nan_statistics_and_its_reason():
     assert not got.usable and "only 4 usable anchors" in got.reason
     assert got.values["move_unusable"] == mv.FEW_ANCHORS
     assert all(math.isnan(v) for k, v in got.values.items() if k.startswith(("move_max", "reg_s")))
-    assert "too few far-field anchors" in mv.describe_unusable(got.values)
+    assert "too few far-field anchors" in describe_unusable(got.values)
 
 
 def test_describe_unusable_of_usable_and_of_absent_values():
-    assert mv.describe_unusable({"move_unusable": 0.0}) == ""
-    assert mv.describe_unusable({}) == "no movement statistics stored"
+    assert describe_unusable({"move_unusable": 0.0}) == ""
+    assert describe_unusable({}) == "no movement statistics stored"

@@ -56,6 +56,10 @@ class Finding:
     reason: str
     value: float | None = None
     threshold: float | None = None
+    #: What the finding was measured on: "topology" (the barcode), "movement"
+    #: (the registered block displacements) or "survey" (coverage, age); the
+    #: engine sets it from the rule.
+    channel: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -64,6 +68,7 @@ class Finding:
             "reason": self.reason,
             "value": self.value,
             "threshold": self.threshold,
+            "channel": self.channel,
         }
 
     @classmethod
@@ -74,6 +79,7 @@ class Finding:
             reason=str(data["reason"]),
             value=data.get("value"),
             threshold=data.get("threshold"),
+            channel=str(data.get("channel", "")),
         )
 
 

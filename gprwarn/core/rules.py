@@ -42,6 +42,7 @@ Standard library only: ``gprwarn status`` reads levels through this package.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from abc import ABC, abstractmethod
@@ -50,10 +51,12 @@ from dataclasses import dataclass
 
 from gprwarn.core.levels import Finding, Level, Verdict, severity, worst
 from gprwarn.core.state import (
+    CONVERGENCE_Z,
     STALE_LEVELS,
     Observation,
     Reference,
     WarningSettings,
+    describe_unusable,
     drop_band,
     relative_drop,
 )
@@ -76,6 +79,11 @@ class Rule(ABC):
     def lookback(self) -> int:
         return 0
 
+    @property
+    def channel(self) -> str:
+        """What the rule reads: "topology", "movement" or "survey" (docs/MONITORING.md)."""
+        return "topology"
+
     @abstractmethod
     def evaluate(
         self, reference: Reference, history: Sequence[Observation], index: int
@@ -89,6 +97,10 @@ class CoverageRule(Rule):
 
     max_missing_fraction: float = 0.25
     name: str = "coverage"
+
+    @property
+    def channel(self) -> str:
+        return "survey"
 
     def evaluate(
         self, reference: Reference, history: Sequence[Observation], index: int
@@ -298,6 +310,59 @@ class StaleRule:
         )
 
 
+@dataclass(frozen=True)
+class MovementRule(Rule):
+    """The movement key: WARNING when the registered region blocks moved more than noise explains.
+
+    Reads what ingest stored of :func:`gprwarn.movement.movement_statistics`
+    (each epoch registered on the reference's far-field blocks, so a
+    survey-frame error moves nothing): the ring's pooled convergence towards
+    the opening over its noise, and the largest single block displacement over
+    its noise against the threshold ingest stored with it (``move_max_z_limit``,
+    what noise alone exceeds once in 15,000 epochs over the region's blocks).
+    Never CRITICAL: amber means "look closer, survey more often"; red is the
+    topology's key. UNKNOWN, with the reason, where the epoch could not be
+    registered or has no uncertainty; nothing at all for an epoch stored before
+    the movement channel existed.
+    """
+
+    convergence_z: float = CONVERGENCE_Z
+    name: str = "movement"
+
+    @property
+    def channel(self) -> str:
+        return "movement"
+
+    def evaluate(
+        self, reference: Reference, history: Sequence[Observation], index: int
+    ) -> Finding | None:
+        f = history[index].features
+        if "move_unusable" not in f:
+            return None
+        unusable = describe_unusable(f)
+        if unusable:
+            return Finding(self.name, Level.UNKNOWN, f"movement not measured: {unusable}")
+        conv, conv_z = float(f["move_convergence"]), float(f["move_convergence_z"])
+        max_m, max_z = float(f["move_max"]), float(f["move_max_z"])
+        limit = float(f.get("move_max_z_limit", math.inf))
+        # The statistic furthest beyond its own threshold speaks for the epoch.
+        ratios = {"convergence": conv_z / self.convergence_z, "block": max_z / limit}
+        which = max(ratios, key=ratios.__getitem__)
+        if ratios[which] <= 1.0:
+            return None
+        if which == "convergence":
+            reason = (
+                f"the ring converged {1000 * conv:.0f} mm towards the opening, "
+                f"{conv_z:.1f} sigma (noise: {self.convergence_z:g})"
+            )
+            return Finding(self.name, Level.WARNING, reason, conv_z, self.convergence_z)
+        reason = (
+            f"a region block moved {1000 * max_m:.0f} mm, {max_z:.1f} sigma "
+            f"(noise alone: {limit:.1f})"
+        )
+        return Finding(self.name, Level.WARNING, reason, max_z, limit)
+
+
 RuleFactory = Callable[[WarningSettings], "Rule | None"]
 
 _FACTORIES: dict[str, RuleFactory] = {
@@ -306,6 +371,7 @@ _FACTORIES: dict[str, RuleFactory] = {
     "h1_trend": lambda s: H1TrendRule(s.trend_epochs),
     "h1_count": lambda s: None if s.count_margin is None else HoleCountRule(s.count_margin),
     "noise_band": lambda s: NoiseBandRule(s.critical_factor),
+    "movement": lambda s: MovementRule(),
 }
 
 
@@ -340,7 +406,9 @@ def evaluate(
         finding = rule.evaluate(reference, history, index)
         if finding is None:
             continue
-        findings.append(finding)
+        # A registered rule need not subclass Rule (duck typing): no channel is topology.
+        channel = finding.channel or getattr(rule, "channel", "topology")
+        findings.append(dataclasses.replace(finding, channel=channel))
         if isinstance(rule, CoverageRule):
             break
     findings.sort(key=lambda f: -severity(f.level))

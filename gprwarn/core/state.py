@@ -78,6 +78,12 @@ class Reference:
     #: The region's reference positions in region order, so an epoch that misses
     #: blocks can be compared with the reference on the same blocks.
     region_positions: list[list[float]] | None = None
+    #: Far-field blocks each epoch is registered on (the movement channel), their
+    #: reference positions in the same order, and the opening centre the ring's
+    #: convergence is measured towards. None for a site founded before them.
+    anchor_ids: list[int] | None = None
+    anchor_positions: list[list[float]] | None = None
+    center: list[float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -95,6 +101,9 @@ class Reference:
             long_threshold=data.get("long_threshold"),
             filter_value=data.get("filter_value"),
             region_positions=data.get("region_positions"),
+            anchor_ids=data.get("anchor_ids"),
+            anchor_positions=data.get("anchor_positions"),
+            center=data.get("center"),
         )
 
 
@@ -233,3 +242,47 @@ def drop_band(reference: Reference, observation: Observation) -> tuple[float, fl
         widen = same_blocks / band.drop_std
         low, high = low * widen, high * widen
     return low, high
+
+
+# ---------------------------------------------------------------- movement
+
+#: Bound on ``move_convergence_z`` (N(0, 1) under noise alone): 4 standard deviations,
+#: as the noise band's ``band_z``.
+CONVERGENCE_Z = 4.0
+
+# ``move_unusable`` codes; 0 is usable. Floats in the stored features.
+USABLE = 0
+NO_SIGMA = 1
+FEW_ANCHORS = 2
+DEGENERATE = 3
+NO_CONSENSUS = 4
+FEW_BLOCKS = 5
+
+#: What each ``move_unusable`` code means, for a finding.
+UNUSABLE_REASONS: dict[int, str] = {
+    NO_SIGMA: "no position uncertainty: movement cannot be compared with its noise",
+    FEW_ANCHORS: "too few far-field anchors to register the survey on the reference",
+    DEGENERATE: "the anchors are collinear or clustered: the survey's rotation is not determined",
+    NO_CONSENSUS: "the anchors agree on no one rigid motion: the survey cannot be registered",
+    FEW_BLOCKS: "fewer than 3 region blocks detected in both epochs",
+}
+
+
+def describe_unusable(values: Mapping[str, float]) -> str:
+    """The reason stored ``values`` of :func:`movement_statistics` are unusable, "" if usable.
+
+    Standard library only, so a rule that reads stored features can give it.
+    """
+    code = values.get("move_unusable", math.nan)
+    if code == USABLE:
+        return ""
+    if not isinstance(code, (int, float)) or not math.isfinite(code):
+        return "no movement statistics stored"
+    text = UNUSABLE_REASONS.get(int(code), f"movement unusable (code {code})")
+    anchors = values.get("reg_anchors", math.nan)
+    blocks = values.get("move_blocks", math.nan)
+    if int(code) in (FEW_ANCHORS, NO_CONSENSUS, DEGENERATE) and math.isfinite(anchors):
+        text += f" ({int(anchors)} anchors kept)"
+    if int(code) == FEW_BLOCKS and math.isfinite(blocks):
+        text += f" ({int(blocks)} detected)"
+    return text
