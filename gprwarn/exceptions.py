@@ -61,3 +61,17 @@ class ReportError(ValueError):
 
 class LabelError(ValueError):
     """A survey lacks the ground truth the states are defined from."""
+
+
+class IngestInterrupted(KeyboardInterrupt):
+    """An ingest stopped on Ctrl-C (SIGINT): the files it did finish, and those it did not.
+
+    A KeyboardInterrupt, so a caller that does not look for it stops as on any
+    Ctrl-C. Every file in ``results`` was handled whole; nothing of a file in
+    ``not_ingested`` was stored.
+    """
+
+    def __init__(self, results: list[Any], not_ingested: list[str]):
+        self.results = results
+        self.not_ingested = not_ingested
+        super().__init__(f"interrupted: {len(not_ingested)} files not ingested")

@@ -65,7 +65,7 @@ def test_ingest_lines_and_summary(tmp_path, sites):
     assert result.stdout.splitlines()[0].startswith(f"stored {files['quiet']}: site quiet: 6")
     again = _run("ingest", "--db", str(db), str(files["quiet"]))
     assert again.exit_code == 0 and again.stdout.startswith("unchanged")
-    assert "1 files: 0 stored (0 new epochs), 1 unchanged, 0 rejected" in again.stdout
+    assert "1 file: 0 stored (0 new epochs), 1 unchanged, 0 rejected" in again.stdout
 
 
 def test_ingest_with_a_broken_file_exits_1_and_stores_the_rest(tmp_path, sites):
@@ -292,7 +292,7 @@ def test_a_corrupt_store_is_a_clear_error(tmp_path, sites):
     status = _run("status", "--db", str(db))
     assert status.exit_code == 3 and str(db) in status.stdout
     ingest = _run("ingest", "--db", str(db), str(files["quiet"]))
-    assert ingest.exit_code == 1 and str(db) in ingest.stderr
+    assert ingest.exit_code == 3 and str(db) in ingest.stderr
 
 
 def test_ingest_model_option(tmp_path):

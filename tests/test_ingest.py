@@ -339,6 +339,39 @@ def test_expand_paths_files_directories_globs(tmp_path):
     assert [str(Path(p).relative_to(tmp_path)) for p in by_glob] == ["d/sub/c.nc"]
 
 
+def test_the_walk_takes_nc_and_nc4_in_any_case_and_skips_hidden_entries_saying_so(tmp_path):
+    top = tmp_path / "d"
+    for name in (
+        "a.nc",
+        "B.NC",
+        "c.nc4",
+        "D.Nc4",
+        "notes.txt",
+        ".hidden.nc",
+        ".git/x.nc",
+        "sub/e.nc",
+        "sub/.cache/f.nc",
+    ):
+        (top / name).parent.mkdir(parents=True, exist_ok=True)
+        (top / name).write_bytes(b"")
+    skipped: list[tuple[str, str]] = []
+    got = expand_paths([top], on_skip=lambda path, why: skipped.append((path, why)))
+    names = sorted(str(Path(p).relative_to(top)) for p in got)
+    assert names == ["B.NC", "D.Nc4", "a.nc", "c.nc4", "sub/e.nc"]
+    assert sorted((str(Path(p).relative_to(top)), why) for p, why in skipped) == [
+        (".git", "hidden directory, not entered"),
+        (".hidden.nc", "hidden file"),
+        ("notes.txt", "not a survey file (*.nc, *.nc4)"),
+        ("sub/.cache", "hidden directory, not entered"),
+    ]
+    # Named explicitly, a hidden or oddly named file is taken, and a hidden directory entered.
+    assert expand_paths([top / ".hidden.nc", top / "notes.txt"]) == [
+        str(top / ".hidden.nc"),
+        str(top / "notes.txt"),
+    ]
+    assert expand_paths([top / ".git"]) == [str(top / ".git" / "x.nc")]
+
+
 def test_missing_file_is_one_rejection(tmp_path):
     results = ingest_paths(tmp_path / "db.sqlite", [tmp_path / "nope.nc"])
     assert [r.status for r in results] == [REJECTED]

@@ -6,6 +6,7 @@ module parses the options, reports each file and the summary, and exits.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from typing import Any
@@ -57,7 +58,20 @@ from gprwarn.cli.options import db_option, jobs_option
     help="Learned model joining the rules for a new site: a model file (gprwarn train), "
     "'default' for the shipped one, or 'none' for the rules alone.",
 )
-@click.option("-q", "--quiet", is_flag=True, help="Print only rejections and the summary.")
+@click.option(
+    "-q",
+    "--quiet",
+    is_flag=True,
+    help="Silent unless a file was stored, rejected or failed, or the batch stopped: then "
+    "only those problems and the summary (for cron, which mails any output).",
+)
+@click.option(
+    "-v",
+    "--verbose",
+    is_flag=True,
+    help="Also list what the directory walk skipped: hidden entries, links to directories "
+    "and files that are not *.nc or *.nc4.",
+)
 def ingest(
     paths: tuple[str, ...],
     db: str | None,
@@ -69,20 +83,89 @@ def ingest(
     count_margin: float | None,
     model: str,
     quiet: bool,
+    verbose: bool,
 ) -> None:
-    """Ingest survey files, directories (every *.nc below) and globs into the store.
+    """Ingest survey files, directories (every *.nc and *.nc4 below) and globs into the store.
 
     Each file is validated and stored whole in one transaction, or rejected
     with one line naming the file, the field and the rule. Files already
     ingested are recognised by content and skipped.
 
-    Exit status: 0 when every file was stored or unchanged, 1 when any file
-    was rejected (the others are still stored), 2 for a usage error.
+    Exit status: 0 every file stored or unchanged; 1 some file rejected (the
+    others are stored); 2 usage error; 3 the store cannot be opened or used;
+    4 internal error (a bug: one line, no traceback; GPRWARN_DEBUG=1 shows
+    it); 130 interrupted by Ctrl-C (what was stored is reported). When
+    several apply: 130, then 3, then 4, then 1.
     """
+    try:
+        code = _ingest(
+            paths,
+            db,
+            replace,
+            jobs,
+            region_size,
+            band_z,
+            critical_factor,
+            count_margin,
+            model,
+            quiet,
+            verbose,
+        )
+    except click.ClickException:
+        raise  # a usage error: click prints it and exits 2
+    except KeyboardInterrupt:  # before the first file: loading the model, walking the paths
+        click.echo("gprwarn ingest: interrupted before any file was ingested", err=True)
+        code = EXIT_INTERRUPTED
+    except Exception as exc:
+        if os.environ.get(DEBUG_VARIABLE):
+            raise
+        click.echo(f"gprwarn ingest: {_internal(exc)}", err=True)
+        code = EXIT_INTERNAL
+    if code:
+        raise SystemExit(code)
+
+
+#: Exit codes of ``gprwarn ingest`` (README, docs/MONITORING.md).
+EXIT_OK, EXIT_REJECTED, EXIT_USAGE, EXIT_STORE, EXIT_INTERNAL = 0, 1, 2, 3, 4
+#: 128 + SIGINT, what a shell reports for a job ended by Ctrl-C.
+EXIT_INTERRUPTED = 130
+#: Set to anything to get the traceback of an internal error instead of one line.
+DEBUG_VARIABLE = "GPRWARN_DEBUG"
+
+
+def _internal(exc: BaseException) -> str:
+    return f"internal error (a bug in gprwarn): {type(exc).__name__}: {exc}"
+
+
+def _plural(n: int, word: str, plural: str | None = None) -> str:
+    return f"{n} {word if n == 1 else plural or word + 's'}"
+
+
+def _ingest(
+    paths: tuple[str, ...],
+    db: str | None,
+    replace: bool,
+    jobs: int,
+    region_size: int,
+    band_z: float,
+    critical_factor: float,
+    count_margin: float | None,
+    model: str,
+    quiet: bool,
+    verbose: bool,
+) -> int:
+    """Run the batch, print what it did; the exit code."""
     from gprwarn.core import WarningSettings
-    from gprwarn.exceptions import LearnedModelError, StoreError
+    from gprwarn.exceptions import IngestInterrupted, LearnedModelError, StoreError
     from gprwarn.learn.rule import model_setting
-    from gprwarn.site.ingest import REJECTED, expand_paths, ingest_paths
+    from gprwarn.site.ingest import (
+        FAILED,
+        REJECTED,
+        STORED,
+        FileResult,
+        expand_paths,
+        ingest_paths,
+    )
 
     try:
         chosen = model_setting(model)  # loaded once now: a bad model fails before any file
@@ -95,22 +178,39 @@ def ingest(
         count_margin=count_margin,
         extra={"model": chosen},
     )
-    files = expand_paths(paths)
-    counts = {"stored": 0, "unchanged": 0, "rejected": 0, "epochs": 0}
+    skipped: list[tuple[str, str]] = []
+    files = expand_paths(paths, on_skip=lambda path, why: skipped.append((path, why)))
+    if verbose:
+        for path, why in skipped:
+            click.echo(f"skipped {path}: {why}")
+    # "stored" counts the files that wrote an epoch: one whose epochs were all in
+    # the store already (another file, or a concurrent process first) is unchanged.
+    counts = {"stored": 0, "unchanged": 0, "rejected": 0, "failed": 0, "new": 0, "replaced": 0}
     tty = sys.stdout.isatty() and not quiet
     bar: Any = None
 
-    def on_result(result: Any) -> None:
-        counts[result.status] += 1
-        counts["epochs"] += result.stored + result.replaced
+    def on_result(result: FileResult) -> None:
+        if result.status == STORED and result.changed:
+            counts["stored"] += 1
+        elif result.status in (REJECTED, FAILED):
+            counts[result.status] += 1
+        else:
+            counts["unchanged"] += 1
+        counts["new"] += result.stored
+        counts["replaced"] += result.replaced
         if result.status == REJECTED:
             click.echo(result.line(), err=True)
+        elif result.status == FAILED:
+            click.echo(f"gprwarn ingest: {result.message}", err=True)
+            if os.environ.get(DEBUG_VARIABLE):
+                click.echo(result.detail, err=True)
         elif not quiet and not tty:
             click.echo(result.line())
         if bar is not None:
             bar.update(1, result.path)
 
     started = time.perf_counter()
+    code = EXIT_OK
     try:
         if tty:
             with click.progressbar(length=len(files), label="ingest", show_pos=True) as bar:
@@ -121,14 +221,38 @@ def ingest(
             ingest_paths(
                 db, files, replace=replace, jobs=jobs, settings=settings, on_result=on_result
             )
+    except IngestInterrupted:
+        code = EXIT_INTERRUPTED
     except StoreError as exc:
         click.echo(f"gprwarn ingest: {exc}", err=True)
-        raise SystemExit(1) from None
+        code = EXIT_STORE
+    except Exception as exc:
+        if os.environ.get(DEBUG_VARIABLE):
+            raise
+        click.echo(f"gprwarn ingest: {_internal(exc)}", err=True)
+        code = EXIT_INTERNAL
     elapsed = time.perf_counter() - started
-    click.echo(
-        f"{len(files)} files: {counts['stored']} stored ({counts['epochs']} new epochs), "
-        f"{counts['unchanged']} unchanged, {counts['rejected']} rejected, in {elapsed:.1f} s",
-        err=tty,
+    handled = sum(counts[k] for k in ("stored", "unchanged", "rejected", "failed"))
+    if code == EXIT_OK:
+        code = EXIT_INTERNAL if counts["failed"] else EXIT_REJECTED if counts["rejected"] else 0
+    quiet_ok = code == EXIT_OK and not counts["stored"]
+    if quiet and quiet_ok:
+        return code
+    epochs = _plural(counts["new"], "new epoch")
+    if counts["replaced"]:
+        epochs += f", {counts['replaced']} replaced"
+    summary = (
+        f"{_plural(len(files), 'file')}: {counts['stored']} stored ({epochs}), "
+        f"{counts['unchanged']} unchanged, {counts['rejected']} rejected"
     )
-    if counts["rejected"]:
-        raise SystemExit(1)
+    if counts["failed"]:
+        summary += f", {counts['failed']} failed"
+    if handled < len(files):
+        summary += f", {len(files) - handled} not ingested"
+        if code == EXIT_INTERRUPTED:
+            summary += " (interrupted)"
+    summary += f", in {elapsed:.1f} s"
+    if skipped and not verbose:
+        summary += f"; {_plural(len(skipped), 'other entry', 'other entries')} skipped (-v lists)"
+    click.echo(summary, err=tty)
+    return code

@@ -22,7 +22,11 @@ from __future__ import annotations
 import glob
 import hashlib
 import os
-from collections.abc import Callable, Iterable, Sequence
+import signal
+import threading
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,8 +34,9 @@ from typing import Any
 import numpy as np
 
 from gprwarn.core import WarningSettings
-from gprwarn.exceptions import PlainFileError, SurveyError
+from gprwarn.exceptions import IngestInterrupted, PlainFileError, StoreError, SurveyError
 from gprwarn.site.assess import reevaluate
+from gprwarn.site.lifeline import die_with_parent, forkserver_environment, hold_lifeline
 from gprwarn.site.records import epoch_record, new_site
 from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db_path
 from gprwarn.survey import read_survey
@@ -40,6 +45,11 @@ from gprwarn.survey import read_survey
 STORED, UNCHANGED, REJECTED = "stored", "unchanged", "rejected"
 #: Only inside a parallel batch: put off until the site's reference epoch is in.
 DEFERRED = "deferred"
+#: Only from :func:`ingest_paths`: ingesting the file raised an unexpected
+#: exception (a bug in gprwarn); nothing of the file was stored.
+FAILED = "failed"
+#: What a directory walk takes: netCDF files, whatever the case of the suffix.
+SURVEY_SUFFIXES = (".nc", ".nc4")
 
 
 @dataclass(frozen=True)
@@ -49,7 +59,8 @@ class FileResult:
     ``status`` is ``"stored"`` (at least one epoch written, or all epochs were
     already there), ``"unchanged"`` (the same bytes were ingested before) or
     ``"rejected"`` (nothing of the file was stored; ``message`` says why,
-    naming the file, the field and the rule).
+    naming the file, the field and the rule). From :func:`ingest_paths` also
+    ``"failed"``: an unexpected exception, a bug; ``detail`` holds its traceback.
     """
 
     path: str
@@ -59,11 +70,24 @@ class FileResult:
     skipped: int = 0
     replaced: int = 0
     message: str = ""
+    detail: str = ""
+
+    @property
+    def changed(self) -> bool:
+        """Whether the file wrote an epoch (new or replaced).
+
+        A file is ``"stored"`` with nothing written when every epoch it holds
+        was already in the store with the same content: another file, or
+        another process that got there first.
+        """
+        return self.stored + self.replaced > 0
 
     def line(self) -> str:
         """One line for a person or a log."""
         if self.status == REJECTED:
             return f"REJECTED {self.message}"
+        if self.status == FAILED:
+            return f"FAILED {self.message}"
         if self.status == UNCHANGED:
             return f"unchanged {self.path}: {self.message}"
         parts = [f"{self.stored} epoch{'s' * (self.stored != 1)} stored"]
@@ -87,11 +111,26 @@ class _SiteChanged(Exception):
 # ---------------------------------------------------------------- paths
 
 
-def expand_paths(paths: Iterable[str | os.PathLike[str]]) -> list[str]:
-    """Files, directories (every ``*.nc`` below, sorted) and globs, in order, once each.
+def is_survey_name(name: str) -> bool:
+    """Whether a directory walk takes a file of this name (``*.nc``, ``*.nc4``, any case)."""
+    return name.lower().endswith(SURVEY_SUFFIXES)
 
-    A pattern that matches nothing and a path that does not exist are kept, so
-    that ingesting them reports the problem by name.
+
+def expand_paths(
+    paths: Iterable[str | os.PathLike[str]],
+    *,
+    on_skip: Callable[[str, str], None] | None = None,
+) -> list[str]:
+    """Files, directories and globs, in order, once each.
+
+    A directory gives every survey file below it (:func:`is_survey_name`),
+    sorted. Below it, hidden entries (a name starting with a dot), files and
+    directories alike, are skipped, and so are other files and links to
+    directories; ``on_skip(path, reason)`` is told of each. A file named
+    explicitly or matched by a glob is taken whatever its name, and ingesting
+    it says whether it is a survey file. A pattern that matches nothing and a
+    path that does not exist are kept, so that ingesting them reports the
+    problem by name.
     """
     out: list[str] = []
     seen: set[str] = set()
@@ -105,17 +144,43 @@ def expand_paths(paths: Iterable[str | os.PathLike[str]]) -> list[str]:
     for raw in paths:
         path = os.fspath(raw)
         if os.path.isdir(path):
-            for nc in sorted(Path(path).rglob("*.nc")):
-                if nc.is_file() and not nc.name.startswith("."):
-                    add(str(nc))
+            for found in _walk(path, on_skip):
+                add(found)
         elif not os.path.exists(path) and glob.has_magic(path):
             matches = sorted(glob.glob(path, recursive=True))
             for found in matches or [path]:
-                for file in expand_paths([found]) if os.path.isdir(found) else [found]:
+                for file in _walk(found, on_skip) if os.path.isdir(found) else [found]:
                     add(file)
         else:
             add(path)
     return out
+
+
+def _walk(top: str, on_skip: Callable[[str, str], None] | None) -> list[str]:
+    """The survey files below ``top``, sorted; every other entry goes to ``on_skip``."""
+    found: list[Path] = []
+    skipped: list[tuple[Path, str]] = []
+    for root, dirs, names in os.walk(top):
+        for name in dirs:
+            where = Path(root, name)
+            if name.startswith("."):
+                skipped.append((where, "hidden directory, not entered"))
+            elif where.is_symlink():
+                skipped.append((where, "link to a directory, not followed"))
+        # Pruned in place: os.walk then does not descend into them.
+        dirs[:] = [d for d in dirs if not d.startswith(".") and not Path(root, d).is_symlink()]
+        for name in names:
+            where = Path(root, name)
+            if name.startswith("."):
+                skipped.append((where, "hidden file"))
+            elif not is_survey_name(name):
+                skipped.append((where, "not a survey file (*.nc, *.nc4)"))
+            elif where.is_file():
+                found.append(where)
+    if on_skip is not None:
+        for where, reason in sorted(skipped):
+            on_skip(str(where), reason)
+    return [str(p) for p in sorted(found)]
 
 
 def file_hash(path: str | os.PathLike[str]) -> str:
@@ -317,21 +382,85 @@ def _commit(
 
 # ---------------------------------------------------------------- a batch
 
-_PRELOAD = ("gprwarn.site.ingest", "gprwarn.survey", "gprwarn.topology", "xarray", "netCDF4")
+# lifeline first: the fork server arms its death signal before the long imports.
+_PRELOAD = (
+    "gprwarn.site.lifeline",
+    "gprwarn.site.ingest",
+    "gprwarn.survey",
+    "gprwarn.topology",
+    "xarray",
+    "netCDF4",
+)
 _BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+#: How often the parent of a parallel batch looks whether Ctrl-C was pressed.
+_POLL_S = 0.1
 _WORKER_STORE: Store | None = None
 _WORKER_OPTIONS: dict[str, Any] = {}
 
 
-def _worker_init(db: str, replace: bool, settings: dict[str, Any]) -> None:
+def _ingest_or_fail(store: Store, path: str, **options: Any) -> FileResult:
+    """:func:`ingest_file`, an unexpected exception turned into a ``"failed"`` result.
+
+    A bug met on one file must not halt the batch (a cron job would stop at
+    that file on every run); its transaction rolled back, so nothing of it is
+    stored. A :class:`StoreError` is not caught: a store that cannot be used
+    stops the batch.
+    """
+    try:
+        return ingest_file(store, path, **options)
+    except StoreError:
+        raise
+    except Exception as exc:
+        message = (
+            f"{path}: internal error (a bug in gprwarn): {type(exc).__name__}: {exc}; "
+            "nothing of this file was stored"
+        )
+        return FileResult(path, FAILED, message=message, detail=traceback.format_exc())
+
+
+def _worker_init(db: str, replace: bool, settings: dict[str, Any], lifeline: Any) -> None:
     global _WORKER_STORE
+    # Ctrl-C at a terminal reaches the whole process group; the parent decides
+    # what happens to the files in flight (finish them, or abort on a second one).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent()  # the fork server, which itself dies with the ingesting process
+    hold_lifeline(lifeline)  # and, portably, exit when the ingesting process is gone
     _WORKER_STORE = open_store(db)
     _WORKER_OPTIONS.update(replace=replace, settings=WarningSettings.from_dict(settings))
 
 
 def _worker_ingest(path: str, defer_new_site: bool) -> FileResult:
     assert _WORKER_STORE is not None
-    return ingest_file(_WORKER_STORE, path, defer_new_site=defer_new_site, **_WORKER_OPTIONS)
+    return _ingest_or_fail(_WORKER_STORE, path, defer_new_site=defer_new_site, **_WORKER_OPTIONS)
+
+
+@contextmanager
+def _first_interrupt_stops() -> Iterator[threading.Event]:
+    """The first Ctrl-C (SIGINT) sets the event; the second raises KeyboardInterrupt.
+
+    A batch stops taking new files when the event is set and lets the files
+    in flight finish, so that it can report exactly what it stored. Only in
+    the main thread, with Python's own SIGINT handler in place: elsewhere a
+    handler cannot be set, or the program has its own, and Ctrl-C raises
+    KeyboardInterrupt as usual.
+    """
+    stop = threading.Event()
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield stop
+        return
+
+    def first(signum: int, frame: Any) -> None:
+        stop.set()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    signal.signal(signal.SIGINT, first)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def ingest_paths(
@@ -360,39 +489,87 @@ def ingest_paths(
     -------
     list of FileResult
         In the order the files completed.
+
+    Raises
+    ------
+    IngestInterrupted
+        On Ctrl-C (SIGINT, in the main thread): no file is started after the
+        first; the files in flight finish and are reported. A second Ctrl-C
+        aborts them (their transactions roll back). The exception holds the
+        results and the files not ingested.
+    StoreError
+        The store cannot be opened or used; the batch stops (the files in
+        flight finish and are reported first).
     """
     files = expand_paths(paths)
     settings = settings or WarningSettings()
     results: list[FileResult] = []
+    remaining = dict.fromkeys(files)  # in order: what an interruption leaves undone
 
     def done(result: FileResult) -> None:
+        remaining.pop(result.path, None)
         results.append(result)
         if on_result is not None:
             on_result(result)
 
     db_path = str(resolve_db_path(db))
-    if jobs <= 1 or len(files) <= 1:
-        with open_store(db_path) as store:
-            # The same two passes as in parallel: a file that would found a site on
-            # an epoch other than its event 0 waits for the rest of the batch, so
-            # the site's reference does not depend on the order of the paths.
-            deferred = []
-            for path in files:
-                result = ingest_file(
-                    store, path, replace=replace, settings=settings, defer_new_site=True
-                )
-                if result.status == DEFERRED:
-                    deferred.append(path)
-                else:
-                    done(result)
-            for path in deferred:
-                done(ingest_file(store, path, replace=replace, settings=settings))
-        return results
+    try:
+        with _first_interrupt_stops() as stop:
+            if jobs <= 1 or len(files) <= 1:
+                _serial(db_path, replace, settings, files, done, stop)
+            else:
+                _parallel_batch(db_path, jobs, replace, settings, files, done, stop)
+    except KeyboardInterrupt:
+        raise IngestInterrupted(results, list(remaining)) from None
+    if stop.is_set():
+        raise IngestInterrupted(results, list(remaining))
+    return results
 
+
+def _serial(
+    db_path: str,
+    replace: bool,
+    settings: WarningSettings,
+    files: list[str],
+    done: Callable[[FileResult], None],
+    stop: threading.Event,
+) -> None:
+    with open_store(db_path) as store:
+        # The same two passes as in parallel: a file that would found a site on
+        # an epoch other than its event 0 waits for the rest of the batch, so
+        # the site's reference does not depend on the order of the paths.
+        deferred = []
+        for path in files:
+            if stop.is_set():
+                return
+            result = _ingest_or_fail(
+                store, path, replace=replace, settings=settings, defer_new_site=True
+            )
+            if result.status == DEFERRED:
+                deferred.append(path)
+            else:
+                done(result)
+        for path in deferred:
+            if stop.is_set():
+                return
+            done(_ingest_or_fail(store, path, replace=replace, settings=settings))
+
+
+def _parallel_batch(
+    db_path: str,
+    jobs: int,
+    replace: bool,
+    settings: WarningSettings,
+    files: list[str],
+    done: Callable[[FileResult], None],
+    stop: threading.Event,
+) -> None:
     import multiprocessing
 
     # Create the store (and run migrations) once, before the workers race to.
     open_store(db_path).close()
+    if stop.is_set():
+        return
     # forkserver: workers start from a clean interpreter, never from a copy of a
     # parent that may hold HDF5 state or an SQLite connection.
     context = multiprocessing.get_context("forkserver")
@@ -403,19 +580,20 @@ def ingest_paths(
     context.set_forkserver_preload(list(_PRELOAD))
     # One BLAS thread per worker: the matrices of a 42-block region are tiny, and
     # OpenBLAS threads that spin-wait between calls steal the cores the other
-    # workers need. Workers inherit the environment when they start.
-    saved = {k: os.environ.get(k) for k in _BLAS_THREADS}
-    for key in _BLAS_THREADS:
-        os.environ.setdefault(key, "1")
+    # workers need. Workers inherit the environment when they start, and the
+    # fork server learns from it whose death it is to die with.
+    extra = {key: os.environ.get(key, "1") for key in _BLAS_THREADS}
+    extra.update(forkserver_environment())
+    saved = {k: os.environ.get(k) for k in extra}
+    os.environ.update(extra)
     try:
-        _parallel(context, jobs, db_path, replace, settings, files, done)
+        _parallel(context, jobs, db_path, replace, settings, files, done, stop)
     finally:
         for key, value in saved.items():
             if value is None:
                 os.environ.pop(key, None)
             else:
                 os.environ[key] = value
-    return results
 
 
 def _parallel(
@@ -426,29 +604,82 @@ def _parallel(
     settings: WarningSettings,
     files: list[str],
     done: Callable[[FileResult], None],
+    stop: threading.Event,
 ) -> None:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(
+    # The workers' lifeline: this process holds the only write end. Closing it,
+    # or dying, makes every worker exit at once (gprwarn.site.lifeline).
+    lifeline, held = context.Pipe(duplex=False)
+    pool = ProcessPoolExecutor(
         max_workers=jobs,
         mp_context=context,
         initializer=_worker_init,
-        initargs=(db_path, replace, settings.to_dict()),
-    ) as pool:
+        initargs=(db_path, replace, settings.to_dict(), lifeline),
+    )
+    finished = False
+    try:
         # Two passes: a file that would found a site on an epoch other than its
         # event 0 waits until every other file is in, so the reference does not
         # depend on which worker happens to finish first.
-        deferred = []
-        futures = [pool.submit(_worker_ingest, path, True) for path in _interleave(files)]
-        for future in as_completed(futures):
-            result = future.result()
+        deferred: list[str] = []
+
+        def first_pass(result: FileResult) -> None:
             if result.status == DEFERRED:
                 deferred.append(result.path)
             else:
                 done(result)
-        futures = [pool.submit(_worker_ingest, path, False) for path in deferred]
-        for future in as_completed(futures):
-            done(future.result())
+
+        _run(pool, _interleave(files), True, first_pass, stop)
+        if not stop.is_set():
+            _run(pool, deferred, False, done, stop)
+        finished = True
+    finally:
+        if not finished:
+            # A second Ctrl-C, or the pool broke: the workers exit now, and a
+            # transaction they were in rolls back.
+            held.close()
+        pool.shutdown(wait=True, cancel_futures=True)
+        held.close()
+        lifeline.close()
+
+
+def _run(
+    pool: Any,
+    paths: Sequence[str],
+    defer_new_site: bool,
+    handle: Callable[[FileResult], None],
+    stop: threading.Event,
+) -> None:
+    """Run ``paths`` on the pool, handing each result over as it completes.
+
+    Once ``stop`` is set, or a file raised (a store that cannot be used), the
+    files not started are cancelled and those in flight are waited for and
+    handed over, so that what was stored is reported; then a failure is raised.
+    """
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    pending = {pool.submit(_worker_ingest, path, defer_new_site) for path in paths}
+    failure: BaseException | None = None
+    while pending:
+        if stop.is_set() or failure is not None:
+            for future in pending:
+                future.cancel()  # fails, harmlessly, for a file already in a worker
+            pending = {f for f in pending if not f.cancelled()}
+        # A timeout, so that a Ctrl-C (which only sets ``stop``) is seen promptly.
+        complete, pending = wait(pending, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+        for future in complete:
+            try:
+                result = future.result()
+            except Exception as exc:
+                failure = failure or exc
+                continue
+            handle(result)
+    # A worker that a terminal's Ctrl-C reached before it could ignore it breaks
+    # the pool: that is the interruption, not a failure of its own.
+    if failure is not None and not (stop.is_set() and isinstance(failure, BrokenProcessPool)):
+        raise failure
 
 
 def _interleave(files: Sequence[str]) -> list[str]:
