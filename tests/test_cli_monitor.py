@@ -142,7 +142,8 @@ def test_status_perfdata_follows_the_plugin_format(sites):
 def test_status_of_an_empty_store_and_a_stale_site(tmp_path, sites):
     empty = _run("status", "--db", str(tmp_path / "empty.sqlite"))
     assert empty.exit_code == 3 and empty.stdout.startswith("UNKNOWN:")
-    assert "no site" in empty.stdout and not (tmp_path / "empty.sqlite").exists()
+    # A missing store is "no such store" now, not an empty one (issue 13, item 9).
+    assert "no such store" in empty.stdout and not (tmp_path / "empty.sqlite").exists()
     db, _ = sites
     stale = _run("status", "--db", str(db), "--max-age", "2d", "quiet")
     assert stale.exit_code == 3

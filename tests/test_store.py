@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sqlite3
 import time
 
@@ -212,9 +213,12 @@ def test_writers_queue_on_the_lock_file_and_time_out_clearly(tmp_path):
 
 
 def test_read_only_open_of_a_missing_store_creates_nothing(tmp_path):
+    # A missing store used to read as an empty one, so a mistyped --db said "holds
+    # no site yet" (issue 13, item 9): now it is "no such store", and still creates nothing.
     path = tmp_path / "none" / "s.sqlite"
-    with open_store(path, create=False) as s:
-        assert s.site_ids() == [] and s.latest() == []
+    for options in ({"create": False}, {"read_only": True}):
+        with pytest.raises(StoreError, match=f"^no such store: {re.escape(str(path))}$"):
+            open_store(path, **options)
     assert not path.exists() and not path.parent.exists()
 
 

@@ -6,6 +6,7 @@ module parses the options, reports each file and the summary, and exits.
 
 from __future__ import annotations
 
+import sqlite3
 import sys
 import time
 from typing import Any
@@ -83,6 +84,7 @@ def ingest(
     from gprwarn.exceptions import LearnedModelError, StoreError
     from gprwarn.learn.rule import model_setting
     from gprwarn.site.ingest import REJECTED, expand_paths, ingest_paths
+    from gprwarn.store import resolve_db_path
 
     try:
         chosen = model_setting(model)  # loaded once now: a bad model fails before any file
@@ -121,8 +123,11 @@ def ingest(
             ingest_paths(
                 db, files, replace=replace, jobs=jobs, settings=settings, on_result=on_result
             )
-    except StoreError as exc:
-        click.echo(f"gprwarn ingest: {exc}", err=True)
+    except (StoreError, sqlite3.Error) as exc:
+        # sqlite3.Error: mid-batch (a read-only store file, a full disk, a lock held
+        # for minutes); the store's own errors already name it.
+        message = str(exc) if isinstance(exc, StoreError) else f"{resolve_db_path(db)}: {exc}"
+        click.echo(f"gprwarn ingest: {message}", err=True)
         raise SystemExit(1) from None
     elapsed = time.perf_counter() - started
     click.echo(

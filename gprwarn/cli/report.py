@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sqlite3
+
 import click
 
 from gprwarn.cli.options import db_option
@@ -31,14 +33,17 @@ def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> 
 
     Exit status 0, or 1 when the site is not in the store.
     """
-    from gprwarn.exceptions import ReportError
+    from gprwarn.exceptions import ReportError, StoreError
     from gprwarn.report import make_report
-    from gprwarn.store import open_store
+    from gprwarn.store import open_store, resolve_db_path
 
-    with open_store(db, create=False) as store:
-        try:
+    try:
+        with open_store(db, read_only=True) as store:
             index = make_report(store, site, out_dir, epochs=list(epochs) or None)
-        except ReportError as exc:
-            click.echo(f"gprwarn report: {exc}", err=True)
-            raise SystemExit(1) from None
+    except (ReportError, StoreError) as exc:
+        click.echo(f"gprwarn report: {exc}", err=True)
+        raise SystemExit(1) from None
+    except sqlite3.Error as exc:
+        click.echo(f"gprwarn report: {resolve_db_path(db)}: {exc}", err=True)
+        raise SystemExit(1) from None
     click.echo(f"wrote {index}")

@@ -9,8 +9,9 @@ or matplotlib (tests/test_architecture.py checks it).
 from __future__ import annotations
 
 import json
+import sqlite3
 import sys
-from typing import Any
+from typing import Any, NoReturn
 
 import click
 
@@ -83,14 +84,17 @@ def status(
 
     max_age_s = None if max_age is None else parse_duration(max_age)
     try:
-        store = open_store(db, create=False)
+        # Read-only: a store in a directory cron's user cannot write is still read,
+        # and a mistyped --db is "no such store", not an empty store.
+        with open_store(db, read_only=True) as store:
+            wanted = list(sites) or store.site_ids()
+            if not wanted:
+                _unknown_exit(f"the store {resolve_db_path(db)} holds no site yet", as_json)
+            rows = [site_status(store, s, max_age_s=max_age_s) for s in wanted]
     except StoreError as exc:
         _unknown_exit(str(exc), as_json)
-    with store:
-        wanted = list(sites) or store.site_ids()
-        if not wanted:
-            _unknown_exit(f"the store {resolve_db_path(db)} holds no site yet", as_json)
-        rows = [site_status(store, s, max_age_s=max_age_s) for s in wanted]
+    except sqlite3.Error as exc:
+        _unknown_exit(f"{resolve_db_path(db)}: {exc}", as_json)
     level = worst([Level[r["level"]] for r in rows])
     if as_json:
         click.echo(json.dumps(rows, indent=2))
@@ -105,7 +109,7 @@ def status(
     raise SystemExit(int(level))
 
 
-def _unknown_exit(reason: str, as_json: bool) -> None:
+def _unknown_exit(reason: str, as_json: bool) -> NoReturn:
     if as_json:
         click.echo(json.dumps([{"site_id": None, "level": "UNKNOWN", "reason": reason}]))
     else:
@@ -123,13 +127,19 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
 
     Exit status 0, or 1 when the site is not in the store.
     """
+    from gprwarn.exceptions import StoreError
     from gprwarn.site.status import history_rows
-    from gprwarn.store import open_store
+    from gprwarn.store import open_store, resolve_db_path
 
     if as_csv and as_json:
         raise click.UsageError("give at most one of --csv and --json")
-    with open_store(db, create=False) as store:
-        rows = history_rows(store, site)
+    try:
+        with open_store(db, read_only=True) as store:
+            rows = history_rows(store, site)
+    except (StoreError, sqlite3.Error) as exc:
+        message = str(exc) if isinstance(exc, StoreError) else f"{resolve_db_path(db)}: {exc}"
+        click.echo(f"gprwarn history: {message}", err=True)
+        raise SystemExit(1) from None
     if not rows:
         click.echo(f"gprwarn history: site {site!r} is not in the store", err=True)
         raise SystemExit(1)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sqlite3
+from typing import NoReturn
+
 import click
 
 from gprwarn.cli.options import db_option
@@ -23,19 +26,27 @@ def forget(sites: tuple[str, ...], db: str | None, yes: bool) -> None:
 
     path = resolve_db_path(db)
     try:
-        store = open_store(db, create=False)
+        # create=False: a mistyped --db is "no such store", not an empty one.
+        with open_store(db, create=False) as store:
+            unknown = [s for s in sites if store.get_site(s) is None]
+            if unknown:
+                names = ", ".join(repr(s) for s in unknown)
+                _fail(f"{path}: no site {names}; nothing removed")
+            if not yes:
+                click.confirm(
+                    f"Remove {', '.join(sites)} and all their epochs from {path}?", abort=True
+                )
+            with store.transaction():
+                gone = {s: store.delete_site(s) for s in sites}
     except StoreError as exc:
-        raise click.ClickException(str(exc)) from None
-    with store:
-        unknown = [s for s in sites if store.get_site(s) is None]
-        if unknown:
-            names = ", ".join(repr(s) for s in unknown)
-            raise click.ClickException(f"{path}: no site {names}; nothing removed")
-        if not yes:
-            click.confirm(
-                f"Remove {', '.join(sites)} and all their epochs from {path}?", abort=True
-            )
-        with store.transaction():
-            gone = {s: store.delete_site(s) for s in sites}
+        _fail(str(exc))
+    except sqlite3.Error as exc:
+        _fail(f"{path}: {exc}")
     for site_id, epochs in gone.items():
         click.echo(f"forgot site {site_id}: {epochs} epochs removed from {path}")
+
+
+def _fail(message: str) -> NoReturn:
+    """One line in the format of every command's errors, exit status 1."""
+    click.echo(f"gprwarn forget: {message}", err=True)
+    raise SystemExit(1)

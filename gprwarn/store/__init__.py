@@ -62,17 +62,36 @@ def resolve_db_path(db: str | os.PathLike[str] | None = None) -> Path:
     return default_db_path()
 
 
-def open_store(db: str | os.PathLike[str] | None = None, *, create: bool = True) -> Store:
+def open_store(
+    db: str | os.PathLike[str] | None = None, *, create: bool = True, read_only: bool = False
+) -> Store:
     """Open the store at ``db`` (resolved by :func:`resolve_db_path`).
 
     Parameters
     ----------
     create
-        Create the file (and its directory) when missing. Read-only commands
-        pass False, so that ``status`` on a fresh machine does not leave an
-        empty database behind.
+        Create the file when missing (``ingest``). Only the default location's
+        directory is created: an explicit ``--db`` or ``$GPRWARN_DB`` whose
+        directory does not exist is a :class:`StoreError` ("no such
+        directory"), so a typo does not grow a new tree and an empty store.
+        False: a missing file is a :class:`StoreError` ("no such store").
+    read_only
+        Open for reading only (``status``, ``history``, ``report``): never
+        creates anything, a missing file is "no such store", and a store in a
+        directory this process cannot write can still be read.
+
+    Raises
+    ------
+    StoreError
+        The store cannot be opened; the message names its path.
     """
+    path = resolve_db_path(db)
     module, name = BACKENDS["sqlite"].split(":")
     backend = getattr(importlib.import_module(module), name)
-    store: Store = backend(resolve_db_path(db), create=create)
+    store: Store = backend(
+        path,
+        create=create and not read_only,
+        read_only=read_only,
+        make_dirs=create and not read_only and path == default_db_path(),
+    )
     return store

@@ -26,6 +26,7 @@ Why these settings:
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time as _time
 from collections.abc import Iterator, Sequence
@@ -132,43 +133,113 @@ class SQLiteStore(Store):
     path
         The database file.
     create
-        Create the file and its directory when missing. When False and the
-        file does not exist, the store is empty and read-only (an in-memory
-        database), so read commands never leave a file behind.
+        Create the file when missing. When False a missing file is a
+        :class:`StoreError` ("no such store"), so that a mistyped path is
+        reported rather than read as an empty store.
+    read_only
+        Open for reading only (``status``, ``history``, ``report``): a missing
+        file is "no such store", writes are refused, and a store in a directory
+        this process cannot write is still read (see :meth:`_connect_read_only`).
+    make_dirs
+        Create the file's missing directories. :func:`gprwarn.store.open_store`
+        asks for it only for the default location: a mistyped explicit path must
+        not silently grow a tree.
     busy_timeout
         Seconds to wait for another process's write lock.
     """
 
     def __init__(
-        self, path: str | Path, *, create: bool = True, busy_timeout: float = BUSY_TIMEOUT_S
+        self,
+        path: str | Path,
+        *,
+        create: bool = True,
+        read_only: bool = False,
+        make_dirs: bool = True,
+        busy_timeout: float = BUSY_TIMEOUT_S,
     ):
         self.path = Path(path)
+        self.read_only = read_only
         self._in_transaction = False
         self._lock_file: Any = None
         self._lock_path: Path | None = None
         self._busy_timeout = busy_timeout
-        if not self.path.exists() and not create:
-            target = ":memory:"
-        else:
+        if read_only or not create:
+            if not self.path.exists():
+                raise StoreError(f"no such store: {self.path}")
+        elif not self.path.parent.is_dir():
+            if not make_dirs:
+                raise StoreError(
+                    f"{self.path}: no such directory: {self.path.parent} (only the "
+                    "default store's directory is created; create it first)"
+                )
             try:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
                 raise StoreError(
                     f"{self.path}: cannot create the store's directory: {exc}"
                 ) from None
-            target = str(self.path)
-            self._lock_path = self.path.with_name(self.path.name + ".lock")
         try:
-            # isolation_level=None: no implicit BEGIN; every write opens its own
-            # BEGIN IMMEDIATE in transaction().
-            self._conn = sqlite3.connect(target, timeout=busy_timeout, isolation_level=None)
-            self._conn.execute(f"PRAGMA busy_timeout = {int(busy_timeout * 1000)}")
-            self._conn.execute("PRAGMA journal_mode = WAL")
-            self._conn.execute("PRAGMA synchronous = NORMAL")
-            self._conn.execute("PRAGMA foreign_keys = ON")
+            if read_only:
+                self._conn = self._connect_read_only()
+            else:
+                self._lock_path = self.path.with_name(self.path.name + ".lock")
+                # isolation_level=None: no implicit BEGIN; every write opens its own
+                # BEGIN IMMEDIATE in transaction().
+                self._conn = sqlite3.connect(
+                    str(self.path), timeout=busy_timeout, isolation_level=None
+                )
+                self._conn.execute(f"PRAGMA busy_timeout = {int(busy_timeout * 1000)}")
+                self._conn.execute("PRAGMA journal_mode = WAL")
+                self._conn.execute("PRAGMA synchronous = NORMAL")
+                self._conn.execute("PRAGMA foreign_keys = ON")
             self._migrate()
+        except sqlite3.OperationalError as exc:
+            # Permissions, a read-only directory, a directory given as the file...
+            hint = ""
+            if not read_only and not os.access(self.path.parent, os.W_OK):
+                hint = f" (a writer needs to write its directory {self.path.parent})"
+            raise StoreError(f"{self.path}: cannot open the store: {exc}{hint}") from None
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path}: not a usable gprwarn store: {exc}") from None
+
+    def _connect_read_only(self) -> sqlite3.Connection:
+        """A connection for reading, also to a store in a directory this process cannot write.
+
+        Where this process may write the directory and the file, the connection
+        is an ordinary one (``mode=rw``: it never creates the file, and this
+        class never writes through it): closing it removes the ``-wal`` and
+        ``-shm`` files as a writer's does, rather than leaving them, owned by the
+        reader's user, in the way of another user's ingest. Elsewhere
+        ``mode=ro``. A reader of a WAL database needs the ``-shm`` file; when the
+        last writer has closed it is gone, and ``mode=ro`` cannot create it in a
+        read-only directory ("attempt to write a readonly database"). Then, and
+        only when there is no ``-wal`` file with content (whose committed
+        transactions ``immutable=1`` would not see), the file is opened
+        immutable: no locks, no ``-shm``. No writer of this process's kind can be
+        at work there: it would have made the ``-wal`` and ``-shm`` files.
+        """
+        uri = self.path.absolute().as_uri()
+        wal = self.path.with_name(self.path.name + "-wal")
+        if os.access(self.path.parent, os.W_OK) and os.access(self.path, os.W_OK):
+            modes = ["mode=rw"]
+        else:
+            modes = ["mode=ro"]
+            if not (wal.exists() and wal.stat().st_size > 0):
+                modes.append("mode=ro&immutable=1")
+        error: sqlite3.OperationalError | None = None
+        for mode in modes:
+            conn = sqlite3.connect(
+                f"{uri}?{mode}", uri=True, timeout=self._busy_timeout, isolation_level=None
+            )
+            try:
+                conn.execute(f"PRAGMA busy_timeout = {int(self._busy_timeout * 1000)}")
+                conn.execute("SELECT count(*) FROM sqlite_master").fetchone()
+                return conn
+            except sqlite3.OperationalError as exc:
+                conn.close()
+                error = exc
+        assert error is not None
+        raise error
 
     # ------------------------------------------------------------ schema
 
@@ -182,8 +253,21 @@ class SQLiteStore(Store):
 
     def _migrate(self) -> None:
         # Cheap check first: an up-to-date store takes no write lock at all.
-        if self.schema_version() == SCHEMA_VERSION:
+        version = self.schema_version()
+        if version == SCHEMA_VERSION:
             return
+        if self.read_only:
+            if version == 0:
+                raise StoreError(f"{self.path}: not a gprwarn store (no schema version)")
+            if version > SCHEMA_VERSION:
+                raise StoreError(
+                    f"{self.path}: schema version {version} is newer than this gprwarn "
+                    f"understands ({SCHEMA_VERSION}); upgrade gprwarn"
+                )
+            raise StoreError(
+                f"{self.path}: schema version {version} is older than this gprwarn's "
+                f"({SCHEMA_VERSION}); run 'gprwarn ingest' once to upgrade the store"
+            )
         with self.transaction():
             version = self.schema_version()  # again, under the lock: another process may have
             if version > SCHEMA_VERSION:
@@ -206,6 +290,8 @@ class SQLiteStore(Store):
     def transaction(self) -> Iterator[None]:
         if self._in_transaction:
             raise StoreError("transactions do not nest")
+        if self.read_only:
+            raise StoreError(f"{self.path}: the store was opened read-only")
         self._lock()
         try:
             self._conn.execute("BEGIN IMMEDIATE")
@@ -226,7 +312,13 @@ class SQLiteStore(Store):
         if fcntl is None or self._lock_path is None:
             return
         if self._lock_file is None:
-            self._lock_file = open(self._lock_path, "a+b")  # kept open for the store's life
+            try:
+                self._lock_file = open(self._lock_path, "a+b")  # kept open for the store's life
+            except OSError as exc:
+                raise StoreError(
+                    f"{self.path}: cannot open the writers' lock file {self._lock_path}: "
+                    f"{exc.strerror}"
+                ) from None
         # Poll finely (0.5 ms) rather than block, so a writer that hangs holding
         # the lock turns into a clear error after busy_timeout, as SQLite's would.
         deadline = _time.monotonic() + self._busy_timeout
