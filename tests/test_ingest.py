@@ -531,7 +531,9 @@ def test_an_older_natural_state_is_refused_until_the_site_is_forgotten(tmp_path)
     early_path = write_survey(early, tmp_path / "early.nc")
     late_path = write_survey(late, tmp_path / "late.nc")
     with open_store(tmp_path / "db.sqlite") as store:
-        assert ingest_file(store, late_path, settings=FAST).status == STORED
+        # Founding on a file without event 0 now needs asking for (test_site_founding).
+        result = ingest_file(store, late_path, settings=FAST, found_without_event_0=True)
+        assert result.status == STORED
         before = [(s.time_ns, s.level) for s in store.summaries("site-a")]
         result = ingest_file(store, early_path, settings=FAST)
         assert result.status == REJECTED

@@ -58,6 +58,13 @@ from gprwarn.cli.options import db_option, jobs_option
     help="Learned model joining the rules for a new site: a model file (gprwarn train), "
     "'default' for the shipped one, or 'none' for the rules alone.",
 )
+@click.option(
+    "--found-without-event-0",
+    is_flag=True,
+    help="Let a file without an event-0 epoch found a new site on its earliest epoch (for a "
+    "survey that has no natural-state epoch); without it such a file is rejected until its "
+    "site's event-0 file is in.",
+)
 @click.option("-q", "--quiet", is_flag=True, help="Print only rejections and the summary.")
 def ingest(
     paths: tuple[str, ...],
@@ -69,6 +76,7 @@ def ingest(
     critical_factor: float,
     count_margin: float | None,
     model: str,
+    found_without_event_0: bool,
     quiet: bool,
 ) -> None:
     """Ingest survey files, directories (every *.nc below) and globs into the store.
@@ -117,11 +125,23 @@ def ingest(
         if tty:
             with click.progressbar(length=len(files), label="ingest", show_pos=True) as bar:
                 ingest_paths(
-                    db, files, replace=replace, jobs=jobs, settings=settings, on_result=on_result
+                    db,
+                    files,
+                    replace=replace,
+                    jobs=jobs,
+                    settings=settings,
+                    on_result=on_result,
+                    found_without_event_0=found_without_event_0,
                 )
         else:
             ingest_paths(
-                db, files, replace=replace, jobs=jobs, settings=settings, on_result=on_result
+                db,
+                files,
+                replace=replace,
+                jobs=jobs,
+                settings=settings,
+                on_result=on_result,
+                found_without_event_0=found_without_event_0,
             )
     except (StoreError, sqlite3.Error) as exc:
         # sqlite3.Error: mid-batch (a read-only store file, a full disk, a lock held

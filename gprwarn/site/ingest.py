@@ -19,6 +19,7 @@ order from the earliest epoch the file added.
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import hashlib
 import os
@@ -33,6 +34,7 @@ from gprwarn.core import WarningSettings
 from gprwarn.exceptions import PlainFileError, SurveyError
 from gprwarn.site.assess import reevaluate
 from gprwarn.site.records import epoch_record, new_site
+from gprwarn.site.status import FOUNDED_WITHOUT_EVENT_0
 from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db_path
 from gprwarn.survey import read_survey
 
@@ -137,6 +139,7 @@ def ingest_file(
     replace: bool = False,
     settings: WarningSettings | None = None,
     defer_new_site: bool = False,
+    found_without_event_0: bool = False,
 ) -> FileResult:
     """Ingest one survey file in one transaction; never raises for a bad file.
 
@@ -152,6 +155,12 @@ def ingest_file(
         Do not create a site from a file without an ``event = 0`` epoch; return
         ``"deferred"`` instead. A parallel batch uses it so that the site's
         reference is its event-0 epoch whichever worker finishes first.
+    found_without_event_0
+        Let a file whose ``event`` variable has no 0 found a new site on its
+        earliest epoch (a survey that truly has no natural-state epoch).
+        Without it such a file is rejected while its site does not exist, so
+        that whichever process gets there first, a site is only ever founded on
+        its event 0 (:func:`_founding_settings`).
     """
     name = os.fspath(path)
     settings = settings or WarningSettings()
@@ -180,7 +189,9 @@ def ingest_file(
         for _attempt in range(5):
             site = store.get_site(survey.site_id)
             if site is None:
-                site = new_site(survey, settings)
+                site = new_site(
+                    survey, _founding_settings(survey, settings, name, found_without_event_0)
+                )
             else:
                 _refuse_an_older_baseline(survey, site, times, name)
             todo = _plan(store, survey, site, times, digests, name, replace)
@@ -211,6 +222,33 @@ def ingest_file(
             "(restore the model file the site names)"
         )
         return FileResult(name, REJECTED, site_id=survey.site_id, message=message)
+
+
+def _founding_settings(
+    survey: Any, settings: WarningSettings, name: str, found_without_event_0: bool
+) -> WarningSettings:
+    """The settings a site founded by this file gets; refuses to found it on a later state.
+
+    Two processes founding one site used to race: the one with the site's later
+    files could found it on event 3 before the other stored event 0, and the
+    natural state was then refused. The region and band cannot be chosen again
+    from the store (it keeps only the region's blocks), so rather than repair a
+    wrong reference this makes one impossible: only a file with an event-0
+    epoch founds a site. The other file stores nothing and the next run, after
+    the event-0 file, takes it. A file without an ``event`` variable names no
+    natural state and founds on its earliest epoch, as the format says.
+    """
+    if survey.events is None or bool((survey.events == 0).any()):
+        return settings
+    if not found_without_event_0:
+        raise _Rejected(
+            f"{name}: event: site {survey.site_id!r} has no reference yet and this file "
+            "has no event-0 epoch to found it on: ingest its event-0 file first "
+            "(nothing stored; a later run takes this file), or pass "
+            "--found-without-event-0 if the survey has no event 0"
+        )
+    # Remembered with the site, so that status says it was asked for.
+    return dataclasses.replace(settings, extra={**settings.extra, FOUNDED_WITHOUT_EVENT_0: True})
 
 
 def _plan(
@@ -329,9 +367,15 @@ def _worker_init(db: str, replace: bool, settings: dict[str, Any]) -> None:
     _WORKER_OPTIONS.update(replace=replace, settings=WarningSettings.from_dict(settings))
 
 
-def _worker_ingest(path: str, defer_new_site: bool) -> FileResult:
+def _worker_ingest(path: str, defer_new_site: bool, found: bool = False) -> FileResult:
     assert _WORKER_STORE is not None
-    return ingest_file(_WORKER_STORE, path, defer_new_site=defer_new_site, **_WORKER_OPTIONS)
+    return ingest_file(
+        _WORKER_STORE,
+        path,
+        defer_new_site=defer_new_site,
+        found_without_event_0=found,
+        **_WORKER_OPTIONS,
+    )
 
 
 def ingest_paths(
@@ -342,6 +386,7 @@ def ingest_paths(
     jobs: int = 1,
     settings: WarningSettings | None = None,
     on_result: Callable[[FileResult], None] | None = None,
+    found_without_event_0: bool = False,
 ) -> list[FileResult]:
     """Ingest files, directories and globs into the store at ``db``.
 
@@ -355,6 +400,9 @@ def ingest_paths(
         lock serialises their short transactions.
     on_result
         Called with each file's result as it completes (progress reporting).
+    found_without_event_0
+        Let a file without an event-0 epoch found a new site (see
+        :func:`ingest_file`); it is still tried last, after the batch's others.
 
     Returns
     -------
@@ -386,7 +434,15 @@ def ingest_paths(
                 else:
                     done(result)
             for path in deferred:
-                done(ingest_file(store, path, replace=replace, settings=settings))
+                done(
+                    ingest_file(
+                        store,
+                        path,
+                        replace=replace,
+                        settings=settings,
+                        found_without_event_0=found_without_event_0,
+                    )
+                )
         return results
 
     import multiprocessing
@@ -408,7 +464,7 @@ def ingest_paths(
     for key in _BLAS_THREADS:
         os.environ.setdefault(key, "1")
     try:
-        _parallel(context, jobs, db_path, replace, settings, files, done)
+        _parallel(context, jobs, db_path, replace, settings, files, done, found_without_event_0)
     finally:
         for key, value in saved.items():
             if value is None:
@@ -426,6 +482,7 @@ def _parallel(
     settings: WarningSettings,
     files: list[str],
     done: Callable[[FileResult], None],
+    found_without_event_0: bool = False,
 ) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -446,7 +503,9 @@ def _parallel(
                 deferred.append(result.path)
             else:
                 done(result)
-        futures = [pool.submit(_worker_ingest, path, False) for path in deferred]
+        futures = [
+            pool.submit(_worker_ingest, path, False, found_without_event_0) for path in deferred
+        ]
         for future in as_completed(futures):
             done(future.result())
 

@@ -11,6 +11,7 @@ import time
 from typing import Any
 
 from gprwarn.core import (
+    Finding,
     Level,
     Reference,
     StaleRule,
@@ -20,9 +21,13 @@ from gprwarn.core import (
     reason_of,
     reference_length,
     relative_drop,
+    worst,
 )
 from gprwarn.formatting import iso_time
 from gprwarn.store import Store
+
+#: ``WarningSettings.extra`` key of a site founded, as asked, on an epoch without event 0.
+FOUNDED_WITHOUT_EVENT_0 = "founded_without_event_0"
 
 
 def site_status(
@@ -67,9 +72,36 @@ def site_status(
     stale = None if limit is None else StaleRule(limit).evaluate(age, level)
     if stale is not None:
         level, findings = stale.level, [stale.to_dict()]
+    out["reference_event"] = store.epoch_event(site_id, reference.time_ns)
+    founding = _founding_finding(site_id, reference, settings, out["reference_event"])
+    if founding is not None:
+        level, findings = worst([level, founding.level]), [*findings, founding.to_dict()]
     reason = reason_of(findings, "longest H1 bar within its noise band")
     out.update(level=level.name, reason=reason, findings=findings)
     return out
+
+
+def _founding_finding(
+    site_id: str, reference: Reference, settings: WarningSettings, event: int | None
+) -> Finding | None:
+    """A finding when the site's reference epoch is not its event 0 (None when it is).
+
+    Such a site measures every level from a later state than the natural one
+    (stores from before ingest refused to found a site without event 0 hold
+    some). UNKNOWN then, since an OK from the wrong state means nothing; only
+    a note when the site was founded so on purpose (``--found-without-event-0``).
+    """
+    if event is None or event == 0:
+        return None
+    when = iso_time(reference.time_ns)
+    if settings.extra.get(FOUNDED_WITHOUT_EVENT_0):
+        reason = f"founded on epoch {when} (event {event}), as asked: the survey has no event 0"
+        return Finding("reference", Level.OK, reason, float(event), 0.0)
+    reason = (
+        f"founded on epoch {when} (event {event}), not on event 0: levels are measured "
+        f"from a later state; run 'gprwarn forget {site_id}' and ingest its files again"
+    )
+    return Finding("reference", Level.UNKNOWN, reason, float(event), 0.0)
 
 
 def history_rows(store: Store, site_id: str) -> list[dict[str, Any]]:

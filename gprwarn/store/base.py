@@ -152,6 +152,18 @@ class Store(ABC):
         epochs just before it (what a rule looking back needs).
         """
 
+    def epoch_event(self, site_id: str, time_ns: int) -> int | None:
+        """The ``event`` of a stored epoch; None when it has none or is not stored.
+
+        What ``status`` needs to say whether a site was founded on event 0. This
+        default reads the site's epochs from ``time_ns`` on; a backend should
+        answer it with one lookup.
+        """
+        for summary in self.summaries(site_id, since_ns=time_ns):
+            if summary.time_ns == time_ns:
+                return None if summary.event is None else int(summary.event)
+        return None
+
     @abstractmethod
     def epochs(self, site_id: str) -> list[EpochRecord]:
         """A site's epochs in time order, in full (positions and diagrams)."""

@@ -478,6 +478,12 @@ class SQLiteStore(Store):
         ).fetchall()
         return [self._summary(r) for r in [*reversed(before), *after]]
 
+    def epoch_event(self, site_id: str, time_ns: int) -> int | None:
+        row = self._conn.execute(
+            "SELECT event FROM epochs WHERE site_id = ? AND time_ns = ?", (site_id, int(time_ns))
+        ).fetchone()
+        return None if row is None or row[0] is None else int(row[0])
+
     def epochs(self, site_id: str) -> list[EpochRecord]:
         rows = self._conn.execute(
             "SELECT site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_missing, "
