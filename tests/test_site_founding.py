@@ -179,3 +179,33 @@ def test_two_processes_founding_one_site_found_it_on_event_0(tmp_path, one_batch
         assert [(s.time_ns, s.level) for s in raced.summaries("site-a")] == [
             (s.time_ns, s.level) for s in serial.summaries("site-a")
         ]
+
+
+def test_the_cli_option_founds_without_event_0_in_parallel_too(tmp_path):
+    survey, files = _one_epoch_files(tmp_path)
+    for jobs, name in (("1", "serial"), ("2", "parallel")):
+        db = tmp_path / f"{name}.sqlite"
+        args = ["ingest", "--db", str(db), "--model", "none", "--jobs", jobs]
+        refused = CliRunner().invoke(main, [*args, *map(str, files[3:])])
+        assert refused.exit_code == 1 and refused.stderr.count("has no reference yet") == 3
+        asked = CliRunner().invoke(main, [*args, "--found-without-event-0", *map(str, files[3:])])
+        assert asked.exit_code == 0, asked.output
+        with open_store(db) as store:
+            assert store.get_site("site-a").reference_ns == _ns(survey, 3)
+
+
+def test_deferred_files_found_their_site_on_the_first_listed_one_first():
+    """In parallel, the deferred files come back in completion order; the site's first
+    listed file must go out alone before its others, which would race to found it."""
+    from gprwarn.site.ingest import DEFERRED, FileResult, _founders_first
+
+    files = ["a/e3.nc", "a/e4.nc", "a/e5.nc", "b/x1.nc", "b/x2.nc"]
+    back = [
+        FileResult(path, DEFERRED, site_id=path[0])
+        for path in ("a/e5.nc", "b/x2.nc", "a/e3.nc", "b/x1.nc", "a/e4.nc")
+    ]
+    assert _founders_first(back, files) == [
+        ["a/e3.nc", "b/x1.nc"],
+        ["a/e4.nc", "a/e5.nc", "b/x2.nc"],
+    ]
+    assert _founders_first([], files) == [[], []]

@@ -500,14 +500,33 @@ def _parallel(
         for future in as_completed(futures):
             result = future.result()
             if result.status == DEFERRED:
-                deferred.append(result.path)
+                deferred.append(result)
             else:
                 done(result)
-        futures = [
-            pool.submit(_worker_ingest, path, False, found_without_event_0) for path in deferred
-        ]
-        for future in as_completed(futures):
-            done(future.result())
+        for wave in _founders_first(deferred, files):
+            futures = [
+                pool.submit(_worker_ingest, path, False, found_without_event_0) for path in wave
+            ]
+            for future in as_completed(futures):
+                done(future.result())
+
+
+def _founders_first(deferred: Sequence[FileResult], files: Sequence[str]) -> list[list[str]]:
+    """The deferred files in two waves: each site's first listed file, then the others.
+
+    A deferred file whose site is still missing may found it (a file without an
+    ``event`` variable, or with ``--found-without-event-0``). Sent together, the
+    site's files would race to found it on any of their epochs; sent first, its
+    first listed file founds it, as with ``--jobs 1``.
+    """
+    rank = {path: i for i, path in enumerate(files)}
+    ordered = sorted((r.path for r in deferred), key=rank.__getitem__)
+    site_of = {r.path: r.site_id for r in deferred}
+    founders: dict[str | None, str] = {}
+    for path in ordered:
+        founders.setdefault(site_of[path], path)
+    first = set(founders.values())
+    return [list(founders.values()), [path for path in ordered if path not in first]]
 
 
 def _interleave(files: Sequence[str]) -> list[str]:
