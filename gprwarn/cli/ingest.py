@@ -7,6 +7,7 @@ module parses the options, reports each file and the summary, and exits.
 from __future__ import annotations
 
 import os
+import sqlite3
 import sys
 import time
 from typing import Any
@@ -67,6 +68,13 @@ from gprwarn.cli.options import db_option, jobs_option
     "a file's own always wins.",
 )
 @click.option(
+    "--found-without-event-0",
+    is_flag=True,
+    help="Let a file without an event-0 epoch found a new site on its earliest epoch (for a "
+    "survey that has no natural-state epoch); without it such a file is rejected until its "
+    "site's event-0 file is in.",
+)
+@click.option(
     "-q",
     "--quiet",
     is_flag=True,
@@ -91,6 +99,7 @@ def ingest(
     count_margin: float | None,
     model: str,
     position_sigma: float | None,
+    found_without_event_0: bool,
     quiet: bool,
     verbose: bool,
 ) -> None:
@@ -118,6 +127,7 @@ def ingest(
             count_margin,
             model,
             position_sigma,
+            found_without_event_0,
             quiet,
             verbose,
         )
@@ -162,6 +172,7 @@ def _ingest(
     count_margin: float | None,
     model: str,
     position_sigma: float | None,
+    found_without_event_0: bool,
     quiet: bool,
     verbose: bool,
 ) -> int:
@@ -177,6 +188,7 @@ def _ingest(
         expand_paths,
         ingest_paths,
     )
+    from gprwarn.store import resolve_db_path
 
     try:
         chosen = model_setting(model)  # loaded once now: a bad model fails before any file
@@ -236,6 +248,7 @@ def _ingest(
                     settings=settings,
                     on_result=on_result,
                     position_sigma=position_sigma,
+                    found_without_event_0=found_without_event_0,
                 )
         else:
             ingest_paths(
@@ -246,11 +259,15 @@ def _ingest(
                 settings=settings,
                 on_result=on_result,
                 position_sigma=position_sigma,
+                found_without_event_0=found_without_event_0,
             )
     except IngestInterrupted:
         code = EXIT_INTERRUPTED
-    except StoreError as exc:
-        click.echo(f"gprwarn ingest: {exc}", err=True)
+    except (StoreError, sqlite3.Error) as exc:
+        # sqlite3.Error: mid-batch (a read-only store file, a full disk, a lock held
+        # for minutes); the store's own errors already name it.
+        message = str(exc) if isinstance(exc, StoreError) else f"{resolve_db_path(db)}: {exc}"
+        click.echo(f"gprwarn ingest: {message}", err=True)
         code = EXIT_STORE
     except Exception as exc:
         if os.environ.get(DEBUG_VARIABLE):

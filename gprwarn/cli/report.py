@@ -38,6 +38,6 @@ def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> 
         from gprwarn.report import make_report
         from gprwarn.store import open_store
 
-        with open_store(db, create=False) as store:
+        with open_store(db, read_only=True) as store:
             index = make_report(store, site, out_dir, epochs=list(epochs) or None)
     click.echo(f"wrote {index}")

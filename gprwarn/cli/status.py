@@ -211,7 +211,9 @@ def _status_rows(
     from gprwarn.store import open_store, resolve_db_path
 
     try:
-        store = open_store(db, create=False)
+        # Read-only: a store in a directory cron's user cannot write is still read,
+        # and a mistyped --db is "no such store", not an empty store.
+        store = open_store(db, read_only=True)
     except StoreError as exc:
         return f"gprwarn status: {exc}"
     with store:
@@ -257,7 +259,7 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
         from gprwarn.site.status import history_columns, history_rows
         from gprwarn.store import open_store
 
-        with open_store(db, create=False) as store:
+        with open_store(db, read_only=True) as store:
             rows = history_rows(store, site)
     if not rows:
         click.echo(f"gprwarn history: site {site!r} is not in the store", err=True)

@@ -80,7 +80,7 @@ def site(site_id: str, db: str | None, as_json: bool) -> None:
         from gprwarn.site.settings import site_settings
         from gprwarn.store import open_store
 
-        with open_store(db, create=False) as store:
+        with open_store(db, read_only=True) as store:
             info = site_settings(store, site_id)
     if info is None:
         click.echo(f"gprwarn site: site {site_id!r} is not in the store", err=True)

@@ -40,6 +40,7 @@ from gprwarn.formatting import iso_time
 from gprwarn.site.assess import reevaluate
 from gprwarn.site.lifeline import die_with_parent, forkserver_environment, hold_lifeline
 from gprwarn.site.records import epoch_record, new_site, region_positions
+from gprwarn.site.status import FOUNDED_WITHOUT_EVENT_0
 from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db_path
 from gprwarn.survey import read_survey
 
@@ -207,6 +208,7 @@ def ingest_file(
     settings: WarningSettings | None = None,
     defer_new_site: bool = False,
     position_sigma: float | None = None,
+    found_without_event_0: bool = False,
 ) -> FileResult:
     """Ingest one survey file in one transaction; never raises for a bad file.
 
@@ -225,6 +227,12 @@ def ingest_file(
     position_sigma
         Position uncertainty (m) for a file that gives none (no
         ``position_sigma`` attribute); a file's own is always used.
+    found_without_event_0
+        Let a file whose ``event`` variable has no 0 found a new site on its
+        earliest epoch (a survey that truly has no natural-state epoch).
+        Without it such a file is rejected while its site does not exist, so
+        that whichever process gets there first, a site is only ever founded on
+        its event 0 (:func:`_founding_settings`).
     """
     name = os.fspath(path)
     settings = settings or WarningSettings()
@@ -257,7 +265,8 @@ def ingest_file(
         for _attempt in range(5):
             site = store.get_site(survey.site_id)
             if site is None:
-                site = new_site(survey, settings, name)
+                founding = _founding_settings(survey, settings, name, found_without_event_0)
+                site = new_site(survey, founding, name)
             else:
                 _refuse_an_older_baseline(survey, site, times, name)
             todo = _plan(store, survey, site, times, digests, name, replace)
@@ -295,6 +304,33 @@ def ingest_file(
 def _invalid(name: str, site_id: str | None, exc: SurveyError) -> FileResult:
     lines = tuple(str(v) for v in exc.violations)
     return FileResult(name, REJECTED, site_id=site_id, message="; ".join(lines), breaches=lines)
+
+
+def _founding_settings(
+    survey: Any, settings: WarningSettings, name: str, found_without_event_0: bool
+) -> WarningSettings:
+    """The settings a site founded by this file gets; refuses to found it on a later state.
+
+    Two processes founding one site used to race: the one with the site's later
+    files could found it on event 3 before the other stored event 0, and the
+    natural state was then refused. The region and band cannot be chosen again
+    from the store (it keeps only the region's blocks), so rather than repair a
+    wrong reference this makes one impossible: only a file with an event-0
+    epoch founds a site. The other file stores nothing and the next run, after
+    the event-0 file, takes it. A file without an ``event`` variable names no
+    natural state and founds on its earliest epoch, as the format says.
+    """
+    if survey.events is None or bool((survey.events == 0).any()):
+        return settings
+    if not found_without_event_0:
+        raise _Rejected(
+            f"{name}: event: site {survey.site_id!r} has no reference yet and this file "
+            "has no event-0 epoch to found it on: ingest its event-0 file first "
+            "(nothing stored; a later run takes this file), or pass "
+            "--found-without-event-0 if the survey has no event 0"
+        )
+    # Remembered with the site, so that status says it was asked for.
+    return dataclasses.replace(settings, extra={**settings.extra, FOUNDED_WITHOUT_EVENT_0: True})
 
 
 def _plan(
@@ -476,7 +512,7 @@ def _worker_init(db: str, options: dict[str, Any], lifeline: Any) -> None:
     _WORKER_OPTIONS.update(options, settings=WarningSettings.from_dict(options["settings"]))
 
 
-def _worker_ingest(path: str, defer_new_site: bool) -> FileResult:
+def _worker_ingest(path: str, defer_new_site: bool, found: bool = False) -> FileResult:
     assert _WORKER_STORE is not None
     return _ingest_or_fail(_WORKER_STORE, path, defer_new_site=defer_new_site, **_WORKER_OPTIONS)
 
@@ -519,6 +555,7 @@ def ingest_paths(
     settings: WarningSettings | None = None,
     on_result: Callable[[FileResult], None] | None = None,
     position_sigma: float | None = None,
+    found_without_event_0: bool = False,
 ) -> list[FileResult]:
     """Ingest files, directories and globs into the store at ``db``.
 
@@ -534,6 +571,9 @@ def ingest_paths(
         Called with each file's result as it completes (progress reporting).
     position_sigma
         Position uncertainty (m) for the files that give none.
+    found_without_event_0
+        Let a file without an event-0 epoch found a new site (see
+        :func:`ingest_file`); it is still tried last, after the batch's others.
 
     Returns
     -------
@@ -564,7 +604,12 @@ def ingest_paths(
 
     db_path = str(resolve_db_path(db))
     # What every file is ingested with (ingest_file's keywords).
-    options = {"replace": replace, "settings": settings, "position_sigma": position_sigma}
+    options = {
+        "replace": replace,
+        "settings": settings,
+        "position_sigma": position_sigma,
+        "found_without_event_0": found_without_event_0,
+    }
     try:
         with _first_interrupt_stops() as stop:
             if jobs <= 1 or len(files) <= 1:
@@ -669,17 +714,19 @@ def _parallel(
         # Two passes: a file that would found a site on an epoch other than its
         # event 0 waits until every other file is in, so the reference does not
         # depend on which worker happens to finish first.
-        deferred: list[str] = []
+        deferred: list[FileResult] = []
 
         def first_pass(result: FileResult) -> None:
             if result.status == DEFERRED:
-                deferred.append(result.path)
+                deferred.append(result)
             else:
                 done(result)
 
         _run(pool, _interleave(files), True, first_pass, stop)
-        if not stop.is_set():
-            _run(pool, deferred, False, done, stop)
+        for wave in _founders_first(deferred, files):
+            if stop.is_set():
+                break
+            _run(pool, wave, False, done, stop)
         finished = True
     finally:
         if not finished:
@@ -727,6 +774,24 @@ def _run(
     # the pool: that is the interruption, not a failure of its own.
     if failure is not None and not (stop.is_set() and isinstance(failure, BrokenProcessPool)):
         raise failure
+
+
+def _founders_first(deferred: Sequence[FileResult], files: Sequence[str]) -> list[list[str]]:
+    """The deferred files in two waves: each site's first listed file, then the others.
+
+    A deferred file whose site is still missing may found it (a file without an
+    ``event`` variable, or with ``--found-without-event-0``). Sent together, the
+    site's files would race to found it on any of their epochs; sent first, its
+    first listed file founds it, as with ``--jobs 1``.
+    """
+    rank = {path: i for i, path in enumerate(files)}
+    ordered = sorted((r.path for r in deferred), key=rank.__getitem__)
+    site_of = {r.path: r.site_id for r in deferred}
+    founders: dict[str | None, str] = {}
+    for path in ordered:
+        founders.setdefault(site_of[path], path)
+    first = set(founders.values())
+    return [list(founders.values()), [path for path in ordered if path not in first]]
 
 
 def _interleave(files: Sequence[str]) -> list[str]:
