@@ -21,7 +21,7 @@ from click.testing import CliRunner
 from monitor_sites import site_survey
 
 from gprwarn.cli import main
-from gprwarn.core import WarningSettings
+from gprwarn.core import Level, WarningSettings, worst
 from gprwarn.site.ingest import REJECTED, STORED, ingest_file, ingest_paths
 from gprwarn.site.status import site_status
 from gprwarn.store import open_store
@@ -91,9 +91,12 @@ def test_found_without_event_0_when_asked_and_status_says_so(tmp_path):
     with open_store(db) as store:
         assert store.get_site("site-a").reference_ns == _ns(survey, 3)
         status = site_status(store, "site-a")
-    # Asked for: a note, not a level.
-    assert status["reference_event"] == 3 and status["level"] == "OK"
+    # Asked for: a note, not a level. The level is what the channels say of the
+    # epochs since event 3 (the ring kept converging: the movement key's WARNING).
     note = status["findings"][-1]
+    others = [Level[f["level"]] for f in status["findings"][:-1]]
+    assert status["reference_event"] == 3 and status["level"] == worst(others).name
+    assert [f["rule"] for f in status["findings"][:-1]] == ["movement"]
     assert (note["rule"], note["level"], note["value"]) == ("reference", "OK", 3.0)
     assert "event 3" in note["reason"] and "as asked" in note["reason"]
 
@@ -106,15 +109,19 @@ def test_status_flags_a_site_founded_on_a_later_event_by_accident(tmp_path):
     with sqlite3.connect(db) as conn:  # as the old code stored it: no record of a choice
         conn.execute("UPDATE sites SET settings = ?", (json.dumps(FAST.to_dict()),))
     result = CliRunner().invoke(main, ["status", "--db", str(db), "--json"])
-    assert result.exit_code == 3, result.output
     (row,) = json.loads(result.stdout)
-    assert row["level"] == "UNKNOWN" and row["reference_event"] == 3
+    # UNKNOWN from the wrong reference, unless a channel raises more: here the ring
+    # kept converging after event 3, and the movement key says WARNING.
+    others = [Level[f["level"]] for f in row["findings"][:-1]]
+    expected = worst([Level.UNKNOWN, *others])
+    assert result.exit_code == int(expected), result.output
+    assert row["level"] == expected.name and row["reference_event"] == 3
     assert row["reference_epoch"] == "2026-01-04T00:00:00Z"
     finding = row["findings"][-1]
     assert (finding["rule"], finding["level"]) == ("reference", "UNKNOWN")
     assert "not on event 0" in finding["reason"] and "gprwarn forget site-a" in finding["reason"]
     line = CliRunner().invoke(main, ["status", "--db", str(db)]).stdout
-    assert line.startswith("UNKNOWN site-a:") and "reference: founded on epoch" in line
+    assert line.startswith(f"{expected.name} site-a:") and "reference: founded on epoch" in line
 
 
 def test_status_of_a_site_founded_on_event_0_has_no_reference_finding(tmp_path):

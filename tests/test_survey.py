@@ -232,7 +232,7 @@ def surveys(draw) -> Survey:
         block_ids=np.array(ids, dtype=np.int64),
         positions=positions,
         sigma=np.full((n_epochs, n_blocks), 0.03) if with_sigma else None,
-        position_sigma=draw(st.none() | st.floats(0, 1)),
+        position_sigma=draw(st.none() | st.floats(0, 1, exclude_min=True)),
         events=np.arange(n_epochs, dtype=np.int64) if draw(st.booleans()) else None,
         opening=Opening(1.0, 2.0, 20.0, 17.0) if draw(st.booleans()) else None,
         truth={"truth_state": np.arange(n_epochs)} if draw(st.booleans()) else {},

@@ -277,7 +277,7 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
     else:
         click.echo(
             f"{'time':<21} {'event':>5} {'level':<8} {'H1 longest':>10} {'drop':>7} "
-            f"{'band':>6} {'H1':>3}  reason"
+            f"{'band':>6} {'H1':>3} {'moved':>7} {'conv z':>6} {'frame':>6} {'turn':>6}  reason"
         )
         for r in rows:
             event = "" if r["event"] is None else r["event"]
@@ -286,5 +286,18 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
                 f"{_fmt(r['h1_longest_length'], '.3f', ''):>10} "
                 f"{_fmt(r['relative_drop'], '.2%', ''):>7} "
                 f"{_fmt(r['noise_band_high'], '.2%', ''):>6} "
-                f"{_fmt(r['h1_count'], 'd', ''):>3}  {_one_line(r['reason'])}"
+                f"{_fmt(r['h1_count'], 'd', ''):>3} "
+                f"{_fmt(r.get('move_max'), '.3f', ''):>7} "
+                f"{_fmt(r.get('move_convergence_z'), '.1f', ''):>6} "
+                f"{_fmt(_frame_shift(r), '.3f', ''):>6} "
+                f"{_fmt(r.get('reg_rotation_deg'), '.3f', ''):>6}  {_one_line(r['reason'])}"
             )
+
+
+def _frame_shift(row: dict[str, Any]) -> float | None:
+    """How far the registration moved the epoch's survey frame at the opening (m)."""
+    shift = [row.get(k) for k in ("reg_shift_x", "reg_shift_y", "reg_shift_z") if k in row]
+    known = [float(v) for v in shift if v is not None]
+    if not shift or len(known) < len(shift):
+        return None
+    return sum(v * v for v in known) ** 0.5

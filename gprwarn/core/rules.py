@@ -336,7 +336,7 @@ class MovementRule(Rule):
     def evaluate(
         self, reference: Reference, history: Sequence[Observation], index: int
     ) -> Finding | None:
-        f = history[index].features
+        f = history[index].movement
         if "move_unusable" not in f:
             return None
         unusable = describe_unusable(f)

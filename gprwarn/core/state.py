@@ -28,6 +28,8 @@ class Observation:
     sigma: float | None
     n_missing: int
     n_region: int
+    #: The movement channel's statistics; empty where none were stored.
+    movement: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -219,6 +221,7 @@ def observe(epoch: Any) -> Observation:
         sigma=epoch.sigma,
         n_missing=epoch.n_missing,
         n_region=int(n_region),
+        movement=getattr(epoch, "movement", None) or {},
     )
 
 

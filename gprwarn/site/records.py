@@ -25,6 +25,14 @@ from gprwarn.core import (
     relative_drop,
 )
 from gprwarn.exceptions import SurveyError
+from gprwarn.movement import (
+    choose_anchors,
+    max_z_threshold,
+    movement_statistics,
+    pair_sigma,
+    positions_of,
+    register,
+)
 from gprwarn.noise import estimate_drop_std, estimate_noise_band
 from gprwarn.store import EpochRecord, SiteRecord
 from gprwarn.survey import Violation
@@ -229,6 +237,7 @@ def new_site(survey: Any, settings: WarningSettings, name: str = "(survey)") -> 
         long_threshold=float(reference_features["long_threshold"]),
         filter_value=float(reference_features["filter_value"]),
         region_positions=region_positions(positions, survey.block_ids, region_ids).tolist(),
+        **_anchors(survey, positions, region_ids),
     )
     return SiteRecord(
         site_id=survey.site_id,
@@ -237,6 +246,58 @@ def new_site(survey: Any, settings: WarningSettings, name: str = "(survey)") -> 
         reference=reference.to_dict(),
         settings=settings.to_dict(),
     )
+
+
+def _anchors(
+    survey: Any, positions: npt.NDArray[np.float64], region_ids: npt.NDArray[np.int64]
+) -> dict[str, Any]:
+    """The reference's far-field blocks the movement channel registers each epoch on.
+
+    With the opening's centre the ring's convergence is measured towards (the
+    detected blocks' centroid where the file gives no opening, as the region's
+    choice does).
+    """
+    center = opening_center(survey, positions)
+    if center is None:
+        center = positions[np.isfinite(positions).all(axis=1)].mean(axis=0)
+    anchor_ids = choose_anchors(positions, survey.block_ids, center, region_ids)
+    return {
+        "anchor_ids": [int(b) for b in anchor_ids],
+        "anchor_positions": positions_of(positions, survey.block_ids, anchor_ids).tolist(),
+        "center": [float(c) for c in center],
+    }
+
+
+def movement(
+    survey: Any, index: int, reference: dict[str, Any], epoch_positions: npt.NDArray[np.float64]
+) -> dict[str, float]:
+    """The movement channel's statistics of one epoch (docs/MONITORING.md).
+
+    The epoch is registered on the reference's anchors
+    (:func:`gprwarn.movement.register`), then its region blocks' displacements
+    are measured against the reference's. Every key is present; NaN, with a
+    ``move_unusable`` code, where they cannot be measured.
+    ``move_max_z_limit`` is what noise alone exceeds once in 15,000 epochs over
+    the blocks measured, so the rule reads the threshold with the statistic.
+    """
+    anchor_ids = np.asarray(reference["anchor_ids"], dtype=np.int64)
+    sigma = pair_sigma(reference.get("sigma"), survey.uncertainty(index))
+    registration = register(
+        np.asarray(reference["anchor_positions"], dtype=np.float64).reshape(-1, survey.dims),
+        positions_of(survey.positions[index], survey.block_ids, anchor_ids),
+        sigma,
+    )
+    values = movement_statistics(
+        np.asarray(reference["region_positions"], dtype=np.float64),
+        epoch_positions,
+        registration,
+        np.asarray(reference["center"], dtype=np.float64),
+        sigma,
+    ).values
+    blocks = values["move_blocks"]
+    usable = math.isfinite(blocks) and blocks > 0
+    values["move_max_z_limit"] = max_z_threshold(int(blocks), survey.dims) if usable else math.nan
+    return values
 
 
 def region_positions(
@@ -301,6 +362,12 @@ def epoch_record(
         if holed and bounds is not None and band is not None and band.sigma > 0:
             if len(same_blocks) >= 3 and not bounds[0] <= relative_drop(ref, obs) <= bounds[1]:
                 feats[SAME_BLOCKS_DROP_STD] = estimate_drop_std(same_blocks, band.sigma)
+    # A site founded before the movement channel has no anchors: no statistics.
+    moved = (
+        {}
+        if reference.get("anchor_ids") is None
+        else movement(survey, index, reference, epoch_positions)
+    )
     truth = {}
     for name, values in survey.truth.items():
         values = np.asarray(values)
@@ -319,6 +386,7 @@ def epoch_record(
         diagrams=[np.asarray(d, dtype=np.float64) for d in diagrams[:2]],
         features={k: float(v) for k, v in feats.items()},
         truth=truth,
+        movement={k: float(v) for k, v in moved.items()},
     )
 
 

@@ -271,6 +271,8 @@ def history_rows(store: Store, site_id: str) -> list[dict[str, Any]]:
                     k: _count(v) if k in COUNT_KEYS else _number(v)
                     for k, v in summary.features.items()
                 },
+                # The movement channel, with the fitted frame shift and rotation.
+                **{k: _number(v) for k, v in summary.movement.items()},
                 "source": summary.source,
             }
         )

@@ -75,6 +75,9 @@ class EpochRecord:
     truth: dict[str, float] = field(default_factory=dict)
     level: int = 3
     findings: list[dict[str, Any]] = field(default_factory=list)
+    #: The movement channel's statistics (:func:`gprwarn.site.records.movement`);
+    #: empty for an epoch of a site founded before the channel.
+    movement: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,7 @@ class EpochSummary:
     level: int
     findings: list[dict[str, Any]]
     source: str
+    movement: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -95,11 +95,14 @@ MIGRATIONS: tuple[str, ...] = (
         ingested_at REAL NOT NULL
     );
     """,
+    # The movement channel: registered block displacements and their noise (JSON).
+    "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
 _SUMMARY_COLUMNS = (
-    "site_id, time_ns, event, sigma, n_missing, n_region, features, level, findings, source"
+    "site_id, time_ns, event, sigma, n_missing, n_region, features, level, findings, source, "
+    "movement"
 )
 
 
@@ -419,7 +422,7 @@ class SQLiteStore(Store):
             h0, h1 = (np.asarray(d, dtype=np.float64).reshape(-1, 2) for d in r.diagrams[:2])
             self._conn.execute(
                 f"INSERT {'OR REPLACE ' if replace else ''}INTO epochs VALUES "
-                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     r.site_id,
                     int(r.time_ns),
@@ -439,6 +442,7 @@ class SQLiteStore(Store):
                     int(r.level),
                     _json(r.findings),
                     now,
+                    _json({k: float(v) for k, v in r.movement.items()}),
                 ),
             )
 
@@ -455,6 +459,7 @@ class SQLiteStore(Store):
             level=int(row[7]),
             findings=json.loads(row[8]),
             source=row[9],
+            movement=json.loads(row[10]),
         )
 
     def summaries(
@@ -487,7 +492,7 @@ class SQLiteStore(Store):
     def epochs(self, site_id: str) -> list[EpochRecord]:
         rows = self._conn.execute(
             "SELECT site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_missing, "
-            "positions, h0, h1, features, truth, level, findings FROM epochs "
+            "positions, h0, h1, features, truth, level, findings, movement FROM epochs "
             "WHERE site_id = ? ORDER BY time_ns",
             (site_id,),
         ).fetchall()
@@ -507,6 +512,7 @@ class SQLiteStore(Store):
                 truth=json.loads(r[13]),
                 level=int(r[14]),
                 findings=json.loads(r[15]),
+                movement=json.loads(r[16]),
             )
             for r in rows
         ]
