@@ -30,6 +30,14 @@ CAMPAIGN = {
     "split": "test",
 }
 
+#: The two-key issue's targets (#14).
+TARGET_DAMAGED_CRITICAL = 0.10
+TARGET_CRITICAL_LEAD = 1.0
+#: The crown displacement (m) before which every collapsing sequence must be CRITICAL.
+CROWN_LIMIT = 1.0
+#: Frame-error campaign: seed of the errors (one stream per file, from its name).
+FRAME_SEED = 14
+
 #: The issue's targets.
 TARGET_DETECTION = 0.95
 TARGET_FALSE_ALARM = 0.01
@@ -83,11 +91,12 @@ def verdict(ev: object) -> list[str]:
             f"{_fmt(d.mean_lead(kind))} (missed {d.missed(kind)}); gain {_fmt(gain)} epochs "
             f"(target >= {TARGET_LEAD_GAIN:g}): **{'met' if ok else 'not met'}**."
         )
-    both = s.get("rules_and_model")
+    both = s.get("two_key")
     if both is not None:
         lines.append(
-            "- As shipped (the worst of the rules and the model, the level `gprwarn ingest` "
-            f"stores): {100 * both.imminent_critical:.1f} % of collapse-imminent epochs "
+            "- As shipped (two keys: the worst of the rules, the model and the movement key, "
+            "the level `gprwarn ingest` stores): "
+            f"{100 * both.imminent_critical:.1f} % of collapse-imminent epochs "
             f"CRITICAL, {100 * both.quiet_false_alarm:.2f} % of quiet epochs alarmed, mean "
             f"lead {_fmt(both.mean_lead('alarm'))} epochs to the first alarm (missed "
             f"{both.missed('alarm')}) and {_fmt(both.mean_lead('critical'))} to the first "
@@ -124,6 +133,142 @@ def verdict(ev: object) -> list[str]:
             "method first warned."
         )
     return lines
+
+
+def _first(levels: object, at_least: int, start: int) -> int | None:
+    import numpy as np
+
+    hits = np.nonzero(np.asarray(levels)[start + 1 :] >= at_least)[0]
+    return None if hits.size == 0 else int(hits[0]) + start + 1
+
+
+def two_key_text(ev: object, sequences: list) -> list[str]:
+    """The two-key warning against the displacement alarm, target by target, in sentences."""
+    import numpy as np
+
+    s = ev.scores  # type: ignore[attr-defined]
+    two, disp = s["two_key"], s["displacement"]
+    index = {src: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
+    by_source = {q.source: q for q in sequences}
+    earlier = later = same = 0
+    late_names = []
+    for j, src in enumerate(ev.collapsing):  # type: ignore[attr-defined]
+        a, b = two.lead_alarm[j], disp.lead_alarm[j]
+        if a is not None and (b is None or a > b):
+            earlier += 1
+        elif b is not None and (a is None or a < b):
+            later += 1
+            late_names.append(Path(src).stem)
+        else:
+            same += 1
+    n = len(ev.collapsing)  # type: ignore[attr-defined]
+    never_later = later == 0 and two.quiet_false_alarm <= disp.quiet_false_alarm
+    lines = [
+        f"- First alarm (WARNING or CRITICAL), two keys against the displacement alarm at "
+        f"its false-alarm rate: earlier on {earlier}, the same epoch on {same}, later on "
+        f"{later} of {n} collapsing sequences"
+        + (f" ({', '.join(late_names)})" if late_names else "")
+        + f"; quiet epochs alarmed {100 * two.quiet_false_alarm:.2f} % against "
+        f"{100 * disp.quiet_false_alarm:.2f} %. Never later: "
+        f"**{'met' if never_later else 'not met'}**"
+        f"; earlier on a quarter: **{'met' if earlier >= n / 4 else 'not met'}**.",
+    ]
+    crown_ok, crown_total = 0, 0
+    for src in ev.collapsing:  # type: ignore[attr-defined]
+        seq = by_source[src]
+        crown = seq.truth.get("truth_crown_displacement")
+        if crown is None:
+            continue
+        crown = np.asarray(crown) - crown[seq.reference_index]
+        past = np.nonzero(crown >= CROWN_LIMIT)[0]
+        first = _first(ev.levels["two_key"][index[src]], 2, seq.reference_index)  # type: ignore[attr-defined]
+        crown_total += 1
+        crown_ok += first is not None and (past.size == 0 or first < past[0])
+    checks = [
+        ("collapse-imminent epochs CRITICAL", two.imminent_critical, ">=", TARGET_DETECTION),
+        ("damaged epochs CRITICAL", two.damaged_critical, "<=", TARGET_DAMAGED_CRITICAL),
+        ("quiet epochs alarmed (any level)", two.quiet_false_alarm, "<=", 0.0),
+    ]
+    for label, value, op, target in checks:
+        ok = value >= target if op == ">=" else value <= target
+        lines.append(
+            f"- Two keys, {label}: {100 * value:.1f} % (target {op} {100 * target:g} %): "
+            f"**{'met' if ok else 'not met'}**."
+        )
+    lead = two.mean_lead("critical")
+    lines.append(
+        f"- Two keys, mean lead to the first CRITICAL: {_fmt(lead)} epochs (missed "
+        f"{two.missed('critical')}; target >= {TARGET_CRITICAL_LEAD:g}): "
+        f"**{'met' if math.isfinite(lead) and lead >= TARGET_CRITICAL_LEAD else 'not met'}**. "
+        f"CRITICAL before the crown has moved {CROWN_LIMIT:g} m: {crown_ok} of {crown_total} "
+        f"collapsing sequences: **{'met' if crown_ok == crown_total else 'not met'}**."
+    )
+    return lines
+
+
+def frame_error_files(campaign: Path, out: Path) -> list[str]:
+    """The campaign's files with survey-frame errors (synth.frame), written once into ``out``."""
+    import zlib
+
+    from gprwarn.survey import read_survey, write_survey
+    from synth.frame import with_frame_errors
+
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for path in sorted(campaign.glob("*.nc")):
+        target = out / path.name
+        if not target.exists():
+            seed = FRAME_SEED + zlib.crc32(path.stem.encode())
+            erred, _ = with_frame_errors(read_survey(path), seed)
+            write_survey(erred, target)
+        files.append(str(target))
+    return files
+
+
+def frame_error_table(ev: object, framed: object, framed_sequences: list) -> list[str]:
+    """Quiet and collapsing sequences with frame errors, per method, beside the unshifted."""
+    import numpy as np
+
+    from gprwarn.learn import evaluate as lev
+
+    d = ev.scores["displacement"].thresholds  # type: ignore[attr-defined]
+    stats = [lev.displacement_statistic(q) for q in framed_sequences]
+    raw = lev.displacement_levels(
+        framed_sequences, stats, d["warning_sigmas"], d["critical_sigmas"]
+    )
+    index = {src: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
+    findex = {Path(src).name: i for i, src in enumerate(framed.sequences)}  # type: ignore[attr-defined]
+    rows = []
+    shown = ("two_key", "movement", "rules", "model", "displacement (unregistered)")
+    for method in shown:
+        if method.startswith("displacement"):
+            levels, base = raw, ev.levels["displacement"]  # type: ignore[attr-defined]
+        else:
+            levels, base = framed.levels[method], ev.levels[method]  # type: ignore[attr-defined]
+        quiet_alarms, quiet_epochs = 0, 0
+        for src in ev.quiet:  # type: ignore[attr-defined]
+            lv = np.delete(levels[findex[Path(src).name]], 0)
+            quiet_alarms += int((lv >= 1).sum())
+            quiet_epochs += lv.size
+        within = shifts = 0
+        for src in ev.collapsing:  # type: ignore[attr-defined]
+            ref = 0
+            a = _first(levels[findex[Path(src).name]], 1, ref)
+            b = _first(base[index[src]], 1, ref)
+            shifts += 1
+            within += a is not None and b is not None and abs(a - b) <= 1
+        rows.append((method, f"{quiet_alarms} of {quiet_epochs}", f"{within} of {shifts}"))
+    return [
+        markdown_table(
+            (
+                "method",
+                "quiet epochs alarmed, with frame errors",
+                "collapsing sequences whose first alarm is within 1 epoch of the same "
+                "sequence without frame errors",
+            ),
+            rows,
+        )
+    ]
 
 
 def parameters_table(ev: object, sequences: list) -> str:
@@ -454,6 +599,12 @@ def main() -> None:
         training = load_sequences([str(train_dir)], jobs=args.jobs)
     plot = args.docs / "evaluation_lead_time.png"
     ev.plot_lead_times(result, str(plot))
+    specificity = args.docs / "evaluation_lead_specificity.png"
+    ev.plot_lead_specificity(result, str(specificity))
+    framed_sequences = load_sequences(
+        frame_error_files(args.campaign, args.campaign.parent / "test-frame"), jobs=args.jobs
+    )
+    framed = ev.evaluate_sequences(model, framed_sequences)
 
     info = model.info
     point = model.operating_point
@@ -530,9 +681,40 @@ def main() -> None:
         f"{_fmt(result.scores['displacement_damaged'].thresholds.get('critical_sigmas'))} "
         "sigma): as reluctant as the model to escalate blasted rock that is not collapsing; "
         "`h1_fixed` is the study's fixed criterion (CRITICAL once the longest H1 bar is "
-        "0.6 % below the reference); `rules` is the monitoring core's noise-band rules; "
+        "0.6 % below the reference); `rules` is the monitoring core's noise-band rules on "
+        "the barcode; `rules_and_model` the topology key (rules and model, what was shipped "
+        "before the movement channel); `movement` the movement key alone (WARNING only); "
+        "`two_key` both keys, as shipped; "
         "`model_ungated` is the model without its gate (a diagnostic, see below).",
         f"- Evaluation time (ingest of the campaign and scoring): {seconds:.0f} s.",
+        "",
+        "## Two keys: amber from movement, red from the topology",
+        "",
+        "The level `gprwarn ingest` stores (`two_key`): WARNING when either channel "
+        "leaves its noise band, the movement key (`movement`: each epoch registered on the "
+        "reference's far-field blocks, then the ring's pooled convergence over its noise "
+        "against 4, and the largest block displacement over its noise against what noise "
+        "alone exceeds once in 15,000 epochs; thresholds from the noise model, not fitted), "
+        "or the topology key (`rules_and_model`); CRITICAL only from the topology key. "
+        "Its first alarm against the displacement alarm, whose thresholds are set on these "
+        "very quiet sequences (the issue's comparison at the same false-alarm rate):",
+        "",
+        *two_key_text(result, sequences),
+        "",
+        "![lead against specificity](evaluation_lead_specificity.png)",
+        "",
+        "Each method's mean lead to the first CRITICAL against its share of damaged "
+        "epochs escalated to CRITICAL: up and to the left is better on both.",
+        "",
+        "### With survey-frame errors",
+        "",
+        "The same held-out files with an independent rigid error on every epoch "
+        "(`synth.frame`: shifts up to 0.5 m, rotations up to 0.5 degrees about the "
+        "opening), kept in `build/campaigns/test-frame`. The displacement alarm keeps the "
+        "thresholds it had without the errors and is not registered; the topology needs "
+        "no registration (a barcode does not change under rigid motion).",
+        "",
+        *frame_error_table(result, framed, framed_sequences),
         "",
         "## Against the targets",
         "",

@@ -38,15 +38,20 @@ Methods:
     The study's fixed criterion: CRITICAL once the longest H1 bar is more than
     0.6 % below the reference epoch's (:data:`STUDY_DROP`).
 ``rules``
-    The monitoring core's noise-band rules (``h1_drop``, ``h1_trend``,
-    ``coverage``...) as registered, without the model, for context.
+    The monitoring core's noise-band rules on the barcode (``h1_drop``,
+    ``h1_trend``, ``coverage``...), without the model, for context.
+``movement``
+    The movement key alone (:class:`gprwarn.core.MovementRule`): WARNING only.
+``two_key``
+    The worst of ``rules``, ``model`` and ``movement`` at every epoch: the
+    level a site created by ``gprwarn ingest`` (model on by default) shows,
+    the core's hold of a raised level through a too gappy epoch aside.
 
 And two diagnostics:
 
 ``rules_and_model``
-    The worst of ``rules`` and ``model`` at every epoch: the level a site
-    created by ``gprwarn ingest`` (model on by default) shows, the core's
-    hold of a raised level through a too gappy epoch aside.
+    The topology key: the worst of ``rules`` and ``model``, what was shipped
+    before the movement channel.
 ``model_ungated``
     For a gated model (:data:`gprwarn.learn.predict.GATE`), the same model
     with its gate removed: the classifier alone decides every epoch. Not a
@@ -71,7 +76,15 @@ from gprwarn.learn.dataset import SiteSequence
 #: The study's collapse boundary: the longest H1 bar 0.6 % below the natural state.
 STUDY_DROP = 0.006
 
-METHODS = ("model", "displacement", "displacement_damaged", "h1_fixed", "rules")
+METHODS = (
+    "two_key",
+    "movement",
+    "model",
+    "displacement",
+    "displacement_damaged",
+    "h1_fixed",
+    "rules",
+)
 #: Extra rows of the tables when present (see the module docstring).
 DIAGNOSTICS = ("rules_and_model", "model_ungated")
 
@@ -96,11 +109,28 @@ def model_levels(model: Any, seq: SiteSequence) -> npt.NDArray[np.int64]:
     return out
 
 
-def rules_levels(seq: SiteSequence, settings: Any = None) -> npt.NDArray[np.int64]:
-    """The core rules' level for every epoch (no learned model: the core has none)."""
+#: The channels of the topology key: the barcode rules (coverage reads the survey).
+TOPOLOGY = ("topology", "survey")
+#: The movement key alone (coverage still stops it on a too gappy epoch).
+MOVEMENT = ("movement", "survey")
+
+
+def rules_levels(
+    seq: SiteSequence, settings: Any = None, channels: Sequence[str] = TOPOLOGY
+) -> npt.NDArray[np.int64]:
+    """The core rules' level for every epoch, from the rules of ``channels`` only.
+
+    No learned model: the core has none. ``channels`` ``TOPOLOGY`` gives the
+    noise-band rules on the barcode, ``MOVEMENT`` the movement key, both
+    together the core's level.
+    """
     from gprwarn.core import WarningSettings, build_rules, evaluate
 
-    rules = build_rules(settings or WarningSettings())
+    rules = [
+        r
+        for r in build_rules(settings or WarningSettings())
+        if getattr(r, "channel", "topology") in channels
+    ]
     out = np.zeros(seq.n_epochs, dtype=np.int64)
     for k in range(seq.n_epochs):
         out[k] = _alarm_level(evaluate(rules, seq.reference, seq.observations, k).level)
@@ -130,7 +160,7 @@ def displacement_statistic(seq: SiteSequence) -> npt.NDArray[np.float64]:
     return worst / sigma
 
 
-def _displacement_levels(
+def displacement_levels(
     sequences: Sequence[SiteSequence],
     stats: Sequence[npt.NDArray[np.float64]],
     warning: float,
@@ -301,7 +331,7 @@ def evaluate_sequences(
     if not math.isfinite(m.damaged_critical):
         crit_d = crit_t
     for name, crit in (("displacement", crit_t), ("displacement_damaged", crit_d)):
-        levels[name] = _displacement_levels(sequences, stats, warn_t, crit)
+        levels[name] = displacement_levels(sequences, stats, warn_t, crit)
         thresholds = {"warning_sigmas": warn_t, "critical_sigmas": crit}
         scores[name] = score(name, levels[name], states, sequences, collapses, thresholds)
     levels["h1_fixed"] = [h1_fixed_levels(s) for s in sequences]
@@ -310,12 +340,20 @@ def evaluate_sequences(
     )
     levels["rules"] = [rules_levels(s, settings) for s in sequences]
     scores["rules"] = score("rules", levels["rules"], states, sequences, collapses)
+    levels["movement"] = [rules_levels(s, settings, MOVEMENT) for s in sequences]
+    scores["movement"] = score("movement", levels["movement"], states, sequences, collapses)
     levels["rules_and_model"] = [
         np.maximum(r, m) for r, m in zip(levels["rules"], levels["model"], strict=True)
     ]
     scores["rules_and_model"] = score(
         "rules_and_model", levels["rules_and_model"], states, sequences, collapses
     )
+    # Two keys, as shipped: amber from either channel, red from the topology's.
+    levels["two_key"] = [
+        np.maximum(rm, mv)
+        for rm, mv in zip(levels["rules_and_model"], levels["movement"], strict=True)
+    ]
+    scores["two_key"] = score("two_key", levels["two_key"], states, sequences, collapses)
     if getattr(model, "gate", "none") != "none":
         import dataclasses
 
@@ -459,6 +497,40 @@ def plot_lead_times(ev: Evaluation, path: str) -> None:
         ax.set_xticks(range(len(METHODS)), [m.replace("_", "\n") for m in METHODS], fontsize=8)
         ax.set_title(f"first {'WARNING or CRITICAL' if kind == 'alarm' else 'CRITICAL'}")
     axes[0].set_ylabel("lead time (epochs before collapse)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_lead_specificity(ev: Evaluation, path: str) -> None:
+    """Each method's mean lead to the first CRITICAL against its share of damaged epochs at
+    CRITICAL: up and to the left dominates (earlier red, less over-escalation)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    points: dict[tuple[float, float], list[str]] = {}
+    for name in methods(ev):
+        s = ev.scores[name]
+        lead, damaged = s.mean_lead("critical"), s.damaged_critical
+        if not (math.isfinite(lead) and math.isfinite(damaged)):
+            continue
+        missed = s.missed("critical")
+        # Methods that land on one point (two_key and rules_and_model share their
+        # CRITICALs) get one label, not two printed over each other.
+        key = (round(100 * damaged, 1), round(lead, 2))
+        points.setdefault(key, []).append(name if not missed else f"{name} (missed {missed})")
+    markers = "osD^vP*Xh"
+    for k, ((x, y), names) in enumerate(sorted(points.items())):
+        # A legend, not labels by the points: several methods sit close together.
+        ax.scatter([x], [y], s=50, marker=markers[k % len(markers)], label=" = ".join(names))
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_xlabel("damaged epochs given CRITICAL (%)")
+    ax.set_ylabel("mean lead to the first CRITICAL (epochs)")
+    ax.axhline(0, color="grey", lw=0.8, ls="--")
+    ax.set_title("lead against specificity (held-out campaign)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
