@@ -41,10 +41,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
+
+if TYPE_CHECKING:
+    from gprwarn.survey import Survey
 
 #: parameter -> (low, high, log-uniform?)
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -162,10 +165,13 @@ def plan(
     return specs
 
 
-def run_sequence(spec: SequenceSpec, out_dir: str | os.PathLike[str]) -> str:
-    """Simulate one sequence and write ``out_dir/<name>.nc``; returns the path."""
+def simulate_sequence(spec: SequenceSpec) -> Survey:
+    """Simulate one sequence; its survey carries the spec in its attributes.
+
+    Deterministic in ``spec`` alone: whichever process or host runs it, the
+    arrays are the same bit for bit.
+    """
     from synth.blast import STUDY_PEAK_PRESSURE, Pulse
-    from synth.output import write
     from synth.run import simulate
     from synth.scene import JointSet, preset
     from synth.stages import DEFAULT_CALIBRATION, RunConfig
@@ -192,8 +198,15 @@ def run_sequence(spec: SequenceSpec, out_dir: str | os.PathLike[str]) -> str:
         missing_fraction=spec.missing,
     )
     survey.attrs.update(spec.attrs())
+    return survey
+
+
+def run_sequence(spec: SequenceSpec, out_dir: str | os.PathLike[str]) -> str:
+    """Simulate one sequence and write ``out_dir/<name>.nc``; returns the path."""
+    from synth.output import write
+
     path = Path(out_dir) / f"{spec.name}.nc"
-    write(survey, path)
+    write(simulate_sequence(spec), path)
     return str(path)
 
 
@@ -211,6 +224,7 @@ def run_campaign(
     out_dir: str | os.PathLike[str],
     *,
     jobs: int = 1,
+    scheduler: str | None = None,
     on_done: Callable[[str, str | None, float, int, int], None] | None = None,
 ) -> dict[str, str]:
     """Run the sequences not yet written to ``out_dir``, over ``jobs`` processes.
@@ -218,8 +232,28 @@ def run_campaign(
     Writes ``out_dir/campaign.json`` with every spec first. Returns the failed
     sequences (name -> error); the others are written.
 
-    ``on_done(name, error, seconds, done, total)`` is called as each completes.
+    Parameters
+    ----------
+    jobs
+        Worker processes (a process pool on this machine; with ``scheduler``
+        ``"local"``, the LocalCluster's workers).
+    scheduler
+        Run on dask.distributed (:mod:`synth.cluster`): a scheduler's address
+        (``tcp://host:8786``) or ``"local"``. None: this machine only.
+    on_done
+        ``on_done(name, error, seconds, done, total)``, called as each completes.
+
+    Raises
+    ------
+    synth.cluster.DistributedMissing
+        A scheduler was asked for without dask.distributed installed.
+    synth.cluster.SchedulerLost
+        The scheduler is unreachable or went away; what was written is whole.
     """
+    if scheduler is not None:
+        from synth.cluster import require_distributed
+
+        require_distributed()  # before anything is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     manifest = {"format": "synth.campaign", "ranges": RANGES, "bins": BINS}
@@ -240,6 +274,15 @@ def run_campaign(
         if on_done is not None:
             on_done(name, error, seconds, count, total)
 
+    if scheduler is not None:
+        from synth.cluster import run_on_cluster
+
+        counter = iter(range(1, total + 1))
+        run_on_cluster(
+            todo, out, scheduler=scheduler, jobs=jobs, done=lambda r: done(r, next(counter))
+        )
+        return failed
+
     if jobs <= 1:
         for count, spec in enumerate(todo, 1):
             done(_run_one(spec, str(out)), count)
@@ -257,12 +300,52 @@ def run_campaign(
     return failed
 
 
+def run_campaign_or_exit(
+    specs: list[SequenceSpec],
+    out_dir: str | os.PathLike[str],
+    *,
+    jobs: int = 1,
+    scheduler: str | None = None,
+    on_done: Callable[[str, str | None, float, int, int], None] | None = None,
+) -> dict[str, str]:
+    """:func:`run_campaign` for a command: a cluster's trouble is one line on stderr and an exit.
+
+    Exit 2 when a scheduler is asked for without dask.distributed installed,
+    1 when the scheduler is unreachable or went away (the files written are
+    whole; a rerun resumes).
+    """
+    from synth.cluster import DistributedMissing, SchedulerLost
+
+    try:
+        return run_campaign(specs, out_dir, jobs=jobs, scheduler=scheduler, on_done=on_done)
+    except DistributedMissing as exc:
+        sys.stderr.write(f"Error: {exc}\n")
+        raise SystemExit(2) from None
+    except SchedulerLost as exc:
+        sys.stderr.write(f"Error: {exc}\n")
+        raise SystemExit(1) from None
+
+
 def progress_line(name: str, error: str | None, seconds: float, done: int, total: int) -> None:
-    """A progress bar on stderr, one line per sequence."""
+    """Report one finished sequence on stderr: a bar on a terminal, a log line otherwise.
+
+    On a terminal the bar is redrawn in place (ended by a newline once the
+    last sequence is in); in a log (cron, a cluster job's output) every
+    sequence gets one plain line. A failure always gets a line of its own.
+    """
+    if error:
+        line = f"{done}/{total} {name}: FAILED {error}"
+    else:
+        line = f"{done}/{total} {name}: {seconds:.0f} s"
+    if not sys.stderr.isatty():
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+        return
     width = 30
     filled = int(width * done / max(total, 1))
-    status = "FAILED " + error if error else f"{seconds:.0f} s"
-    sys.stderr.write(f"[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {name}: {status}\n")
+    bar = f"[{'#' * filled}{'.' * (width - filled)}] {line}"
+    # Erase what the last bar left; a failure line stays above the bar.
+    sys.stderr.write("\r\033[K" + (bar + "\n" if error or done == total else bar))
     sys.stderr.flush()
 
 
@@ -274,7 +357,20 @@ def progress_line(name: str, error: str | None, seconds: float, done: int, total
 @click.option("--quiet-fraction", type=click.FloatRange(0, 1), default=0.25, show_default=True)
 @click.option("--quiet-epochs", type=click.IntRange(min=1), default=None, help="Default blasts+1.")
 @click.option("--split", type=click.Choice(SPLITS), default="train", show_default=True)
-@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option(
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Worker processes on this machine (with --scheduler local: the cluster's workers).",
+)
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help="Run on dask.distributed: a scheduler's address (tcp://host:8786) or 'local' "
+    "(a LocalCluster of --jobs processes). Needs gprwarn[distributed].",
+)
 def campaign(
     sequences: int,
     seed: int,
@@ -284,6 +380,7 @@ def campaign(
     quiet_epochs: int | None,
     split: str,
     jobs: int,
+    scheduler: str | None,
 ) -> None:
     """Simulate a campaign of varied blast sequences and quiet sites (resumable)."""
     specs = plan(
@@ -297,7 +394,9 @@ def campaign(
     skipped = sum((out / f"{s.name}.nc").exists() for s in specs)
     if skipped:
         click.echo(f"{skipped} of {len(specs)} sequences already in {out}, skipped")
-    failed = run_campaign(specs, out, jobs=jobs, on_done=progress_line)
+    failed = run_campaign_or_exit(
+        specs, out, jobs=jobs, scheduler=scheduler, on_done=progress_line
+    )
     for name, error in sorted(failed.items()):
         click.echo(f"FAILED {name}: {error}", err=True)
     click.echo(f"{len(specs) - len(failed)} of {len(specs)} sequences in {out}")
