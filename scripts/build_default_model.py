@@ -88,11 +88,17 @@ def record_provenance(directory: Path) -> None:
 def main() -> None:
     from gprwarn.learn.dataset import load_sequences
     from gprwarn.learn.model import save_learned_model, train
-    from synth.campaign import plan, progress_line, run_campaign
+    from synth.campaign import plan, progress_line, run_campaign_or_exit
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, default=ROOT / "build" / "campaigns" / "train")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="simulate the campaign on dask.distributed: a scheduler's address "
+        "(tcp://host:8786) or 'local' (docs/CLUSTER.md)",
+    )
     parser.add_argument(
         "--out", type=Path, default=ROOT / "gprwarn" / "data" / "default_model.json"
     )
@@ -101,7 +107,9 @@ def main() -> None:
     start = time.perf_counter()
     specs = plan(**CAMPAIGN)
     todo = [s for s in specs if not (args.campaign / f"{s.name}.nc").exists()]
-    failed = run_campaign(specs, args.campaign, jobs=args.jobs, on_done=progress_line)
+    failed = run_campaign_or_exit(
+        specs, args.campaign, jobs=args.jobs, scheduler=args.scheduler, on_done=progress_line
+    )
     if failed:
         sys.exit(f"campaign sequences failed: {failed}")
     if todo and not (args.campaign / "provenance.json").exists():

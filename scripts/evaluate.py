@@ -425,18 +425,26 @@ def main() -> None:
     from gprwarn.learn.dataset import load_sequences
     from gprwarn.learn.model import load_learned_model
     from gprwarn.learn.rule import default_model_path
-    from synth.campaign import RANGES, plan, progress_line, run_campaign
+    from synth.campaign import RANGES, plan, progress_line, run_campaign_or_exit
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, default=ROOT / "build" / "campaigns" / "test")
     parser.add_argument("--model", type=Path, default=default_model_path())
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="simulate the campaign on dask.distributed: a scheduler's address "
+        "(tcp://host:8786) or 'local' (docs/CLUSTER.md)",
+    )
     parser.add_argument("--docs", type=Path, default=ROOT / "docs")
     args = parser.parse_args()
 
     specs = plan(**CAMPAIGN)
     todo = [s for s in specs if not (args.campaign / f"{s.name}.nc").exists()]
-    failed = run_campaign(specs, args.campaign, jobs=args.jobs, on_done=progress_line)
+    failed = run_campaign_or_exit(
+        specs, args.campaign, jobs=args.jobs, scheduler=args.scheduler, on_done=progress_line
+    )
     if failed:
         sys.exit(f"campaign sequences failed: {failed}")
     if todo and not (args.campaign / "provenance.json").exists():

@@ -285,3 +285,20 @@ def test_progress_is_a_bar_on_a_terminal_and_plain_lines_in_a_log(monkeypatch):
     assert text.count("\n") == 1 and text.endswith("\n")  # redrawn in place, closed at the end
     assert text.count("\r") == 3
     assert text.rstrip().endswith("[" + "#" * 30 + "] 3/3 seq0003: 1 s")
+
+
+@pytest.mark.parametrize("script", ["build_default_model.py", "evaluate.py"])
+def test_the_scripts_pass_the_scheduler_on(tmp_path, script):
+    """The scripts' campaign step takes --scheduler too, and says what to install without it."""
+    out = tmp_path / "c"
+    code = (
+        "import runpy, sys; sys.modules['distributed'] = None\n"
+        f"sys.argv = [{script!r}, '--campaign', {str(out)!r}, '--scheduler', 'local']\n"
+        f"runpy.run_path({str(ROOT / 'scripts' / script)!r}, run_name='__main__')"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert result.stderr == (
+        "Error: --scheduler needs dask.distributed: pip install 'gprwarn[distributed]'\n"
+    )
+    assert not out.exists()
