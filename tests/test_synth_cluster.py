@@ -302,3 +302,18 @@ def test_the_scripts_pass_the_scheduler_on(tmp_path, script):
         "Error: --scheduler needs dask.distributed: pip install 'gprwarn[distributed]'\n"
     )
     assert not out.exists()
+
+
+def test_an_unreachable_scheduler_is_one_line(tmp_path):
+    out = tmp_path / "c"
+    code = (
+        "import synth.cluster; synth.cluster.CONNECT_TIMEOUT = 1\n"  # not the 30 s default
+        "from synth.cli import main\n"
+        f"main(['campaign', '--sequences', '2', '--out', {str(out)!r}, "
+        "'--scheduler', 'tcp://127.0.0.1:9'])"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert result.stderr.startswith("Error: cannot reach the dask scheduler at tcp://127.0.0.1:9")
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert not list(out.glob("*.nc"))
