@@ -1,0 +1,131 @@
+"""Campaign throughput: one process, a process pool, and a dask LocalCluster, side by side.
+
+Run: ``python benchmarks/bench_campaign.py [--sequences 8] [--blasts 12]`` (needs
+``gprwarn[distributed]``). Simulates the same coarse campaign (blast sequences
+only, the campaign's default 12 blasts) three times, one run each, into fresh
+directories:
+
+- ``--jobs 1``: one sequence after another in this process;
+- ``--jobs 2``: the campaign's ProcessPoolExecutor of two processes;
+- ``--scheduler local --jobs 2``: a LocalCluster of two single-threaded worker
+  processes, the client writing every file.
+
+Wall times include starting the pool or the cluster (what a user waits for).
+CPU seconds per sequence add up this process and all its descendants (the
+pool's or the cluster's workers): what the machine spent, less sensitive to
+other users' load than the wall time.
+Prints sequences per second, the ratios (targets: LocalCluster at least 0.9 x
+``--jobs 2``, both about 2 x ``--jobs 1`` on two cores) and checks that the three
+campaigns hold the same arrays. Timings are noisy on a shared machine: the table
+also prints the load average before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gprwarn.formatting import markdown_table
+from gprwarn.survey import read_survey
+from synth.campaign import plan, run_campaign
+
+
+def _load() -> str:
+    with open("/proc/loadavg") as f:
+        return " ".join(f.read().split()[:3])
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and all its descendants, the dead ones included.
+
+    The pool's workers are children of the forkserver, which outlives them; so
+    besides the waited-for children (getrusage), every live descendant's own and
+    reaped children's times are added (psutil comes with dask.distributed).
+    """
+    import psutil
+
+    def total(times: Any) -> float:
+        return times.user + times.system + times.children_user + times.children_system
+
+    me = psutil.Process()
+    seconds = total(me.cpu_times())
+    for child in me.children(recursive=True):
+        with contextlib.suppress(psutil.NoSuchProcess):
+            seconds += total(child.cpu_times())
+    return seconds
+
+
+def _same(a: Path, b: Path) -> bool:
+    names = sorted(p.name for p in a.glob("*.nc"))
+    if names != sorted(p.name for p in b.glob("*.nc")):
+        return False
+    for name in names:
+        x, y = read_survey(a / name), read_survey(b / name)
+        if not (
+            np.array_equal(x.positions, y.positions, equal_nan=True)
+            and np.array_equal(x.block_ids, y.block_ids)
+            and all(np.array_equal(x.truth[k], y.truth[k]) for k in x.truth)
+        ):
+            return False
+    return True
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sequences", type=int, default=8)
+    parser.add_argument("--blasts", type=int, default=12)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    specs = plan(args.sequences, seed=args.seed, blasts=args.blasts, quiet_fraction=0.0)
+    runs = [
+        ("--jobs 1", {"jobs": 1}),
+        ("--jobs 2 (process pool)", {"jobs": 2}),
+        ("--scheduler local --jobs 2 (LocalCluster)", {"jobs": 2, "scheduler": "local"}),
+    ]
+    load_before = _load()
+    print(f"{len(specs)} coarse sequences of {args.blasts} blasts; load {load_before}")
+    rates: dict[str, float] = {}
+    cpu: dict[str, float] = {}
+    dirs: dict[str, Path] = {}
+    with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
+        for label, kwargs in runs:
+            out = Path(tmp) / str(len(dirs))
+            start, cpu_start = time.perf_counter(), _cpu()
+            failed = run_campaign(specs, out, **kwargs)  # type: ignore[arg-type]
+            seconds = time.perf_counter() - start
+            cpu[label] = (_cpu() - cpu_start) / len(specs)
+            if failed:
+                sys.exit(f"{label}: sequences failed: {failed}")
+            rates[label] = len(specs) / seconds
+            dirs[label] = out
+            print(f"{label}: {seconds:.1f} s", flush=True)
+        labels = [label for label, _ in runs]
+        same = all(_same(dirs[labels[0]], dirs[k]) for k in labels[1:])
+    one, pool, cluster = (rates[k] for k in labels)
+    rows = [
+        [labels[0], f"{one:.3f}", f"{1 / one:.1f}", f"{cpu[labels[0]]:.1f}", "1.00", ""],
+        [labels[1], f"{pool:.3f}", f"{1 / pool:.1f}", f"{cpu[labels[1]]:.1f}",
+         f"{pool / one:.2f}", ""],
+        [labels[2], f"{cluster:.3f}", f"{1 / cluster:.1f}", f"{cpu[labels[2]]:.1f}",
+         f"{cluster / one:.2f}", f"{cluster / pool:.2f}"],
+    ]  # fmt: skip
+    print()
+    header = ["run", "sequences/s", "wall s/sequence", "CPU s/sequence"]
+    print(markdown_table([*header, "x --jobs 1", "x --jobs 2"], rows))
+    print()
+    print(f"load average before / after: {load_before} / {_load()}; cores: {os.cpu_count()}")
+    print(f"same arrays in all three campaigns: {same}")
+    if not same:
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
