@@ -24,6 +24,7 @@ LAYERS: dict[str, int] = {
     "gprwarn": 0,
     "gprwarn.exceptions": 0,
     "gprwarn.formatting": 0,
+    "gprwarn.feature_names": 0,
     "gprwarn.plainfile": 0,
     "gprwarn.survey": 0,
     "gprwarn.topology": 0,

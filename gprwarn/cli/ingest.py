@@ -88,21 +88,7 @@ from gprwarn.cli.options import db_option, jobs_option
     help="Also list what the directory walk skipped: hidden entries, links to directories "
     "and files that are not *.nc or *.nc4.",
 )
-def ingest(
-    paths: tuple[str, ...],
-    db: str | None,
-    replace: bool,
-    jobs: int,
-    region_size: int,
-    band_z: float,
-    critical_factor: float,
-    count_margin: float | None,
-    model: str,
-    position_sigma: float | None,
-    found_without_event_0: bool,
-    quiet: bool,
-    verbose: bool,
-) -> None:
+def ingest(**options: Any) -> None:
     """Ingest survey files, directories (every *.nc and *.nc4 below) and globs into the store.
 
     Each file is validated and stored whole in one transaction, or rejected
@@ -116,21 +102,7 @@ def ingest(
     several apply: 130, then 3, then 4, then 1.
     """
     try:
-        code = _ingest(
-            paths,
-            db,
-            replace,
-            jobs,
-            region_size,
-            band_z,
-            critical_factor,
-            count_margin,
-            model,
-            position_sigma,
-            found_without_event_0,
-            quiet,
-            verbose,
-        )
+        code = _ingest(**options)  # the options as click parsed them, by name
     except click.ClickException:
         raise  # a usage error: click prints it and exits 2
     except KeyboardInterrupt:  # before the first file: loading the model, walking the paths

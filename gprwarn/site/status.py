@@ -27,6 +27,7 @@ from gprwarn.core import (
     relative_drop,
     worst,
 )
+from gprwarn.feature_names import EXTRA_NAMES, FEATURE_NAMES
 from gprwarn.formatting import iso_time
 from gprwarn.plainfile import jsonable
 from gprwarn.store import Store
@@ -58,28 +59,10 @@ STATUS_KEYS: tuple[str, ...] = (
 )
 
 #: The stored per-epoch features, in order: the fourteen of Table 1, the
-#: quantities their thresholds come from, and the same-blocks reference. These
-#: are ``gprwarn.topology.FEATURE_NAMES + EXTRA_NAMES`` (a test checks), named
-#: here because this module must not import numpy.
+#: quantities their thresholds come from, and the same-blocks reference.
 FEATURE_KEYS: tuple[str, ...] = (
-    "h0_length_sum",
-    "h1_length_sum",
-    "h0_second_longest",
-    "h0_third_longest",
-    "h0_finite_length_sum",
-    "h0_finite_length_mean",
-    "h1_longest_birth",
-    "h1_longest_length",
-    "h1_min_birth_long",
-    "h1_mean_midpoint_long",
-    "h1_length_sum_over_filter",
-    "h1_length_mean_over_filter",
-    "h0_count",
-    "h1_count",
-    "spacing",
-    "long_threshold",
-    "filter_value",
-    "filtration_max",
+    *FEATURE_NAMES,
+    *EXTRA_NAMES,
     SAME_BLOCKS_REFERENCE,
     SAME_BLOCKS_DROP_STD,
 )

@@ -32,26 +32,8 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-#: The study's Table 1, in its order.
-FEATURE_NAMES: tuple[str, ...] = (
-    "h0_length_sum",
-    "h1_length_sum",
-    "h0_second_longest",
-    "h0_third_longest",
-    "h0_finite_length_sum",
-    "h0_finite_length_mean",
-    "h1_longest_birth",
-    "h1_longest_length",
-    "h1_min_birth_long",
-    "h1_mean_midpoint_long",
-    "h1_length_sum_over_filter",
-    "h1_length_mean_over_filter",
-    "h0_count",
-    "h1_count",
-)
-
-#: Keys after the fourteen: the quantities the thresholds were derived from.
-EXTRA_NAMES: tuple[str, ...] = ("spacing", "long_threshold", "filter_value", "filtration_max")
+# The names live in a module without numpy, so that status can name the columns.
+from gprwarn.feature_names import EXTRA_NAMES, FEATURE_NAMES
 
 #: Default thresholds, in units of the block spacing.
 LONG_THRESHOLD_SPACINGS = 1.5
