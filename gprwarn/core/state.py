@@ -279,7 +279,7 @@ def describe_unusable(values: Mapping[str, float]) -> str:
     code = values.get("move_unusable", math.nan)
     if code == USABLE:
         return ""
-    if not isinstance(code, (int, float)) or not math.isfinite(code):
+    if not isinstance(code, int | float) or not math.isfinite(code):
         return "no movement statistics stored"
     text = UNUSABLE_REASONS.get(int(code), f"movement unusable (code {code})")
     anchors = values.get("reg_anchors", math.nan)
