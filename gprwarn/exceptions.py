@@ -55,6 +55,13 @@ class StoreError(RuntimeError):
     """The store cannot be opened or used (wrong schema version, unwritable path...)."""
 
 
+class StoreConfigError(StoreError):
+    """The store named cannot be opened as asked: an unknown URL scheme, a missing driver.
+
+    A usage error (``gprwarn ingest`` exits 2) rather than a store that failed.
+    """
+
+
 class ReportError(ValueError):
     """The report cannot be made (unknown site, unknown epoch)."""
 

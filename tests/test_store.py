@@ -1,4 +1,9 @@
-"""The SQLite store: schema and migrations, round trips, transactions, locking, location."""
+"""The stores: schema and migrations, round trips, transactions, locking, location.
+
+The contract tests (round trips, transactions, replace, summaries, latest,
+delete) run on both backends through the ``any_store`` fixture
+(tests/conftest.py); the PostgreSQL ones against a real server.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -57,9 +62,18 @@ def _epoch(site_id: str = "s1", t: int = 1_000, positions=None, **kw) -> EpochRe
 
 
 @pytest.fixture
-def store(tmp_path):
-    with SQLiteStore(tmp_path / "s.sqlite") as s:
-        yield s
+def store(any_store):
+    """An empty store of each backend (``any_store``)."""
+    return any_store
+
+
+def _integrity_error(store) -> type[Exception]:
+    """What each backend raises for a second epoch at the same instant without replace."""
+    if isinstance(store, SQLiteStore):
+        return sqlite3.IntegrityError
+    import psycopg
+
+    return psycopg.errors.UniqueViolation
 
 
 def test_new_store_has_current_schema_and_wal(tmp_path):
@@ -108,7 +122,10 @@ def test_site_and_epoch_round_trip(store):
     assert store.get_reference("nope") is None
 
 
-@settings(max_examples=25, deadline=None)
+# The store is the test's own and emptied by every example, so one per test will do.
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(
     arrays(
         np.float64,
@@ -116,12 +133,12 @@ def test_site_and_epoch_round_trip(store):
         elements=st.floats(allow_nan=True, allow_infinity=False, width=64),
     )
 )
-def test_positions_round_trip_bit_exact(tmp_path_factory, positions):
-    with SQLiteStore(tmp_path_factory.mktemp("h") / "s.sqlite") as s:
-        with s.transaction():
-            s.put_site(_site())
-            s.put_epochs([_epoch(positions=positions)])
-        (back,) = s.epochs("s1")
+def test_positions_round_trip_bit_exact(store, positions):
+    with store.transaction():
+        store.delete_site("s1")
+        store.put_site(_site())
+        store.put_epochs([_epoch(positions=positions)])
+    (back,) = store.epochs("s1")
     assert back.region_positions.shape == positions.shape
     np.testing.assert_array_equal(back.region_positions, positions)
 
@@ -144,7 +161,7 @@ def test_duplicate_epoch_needs_replace(store):
         store.put_site(_site())
         store.put_epochs([_epoch()])
         store.record_file("h", "f.nc", "s1", 1)
-    with pytest.raises(sqlite3.IntegrityError), store.transaction():
+    with pytest.raises(_integrity_error(store)), store.transaction():
         store.put_epochs([_epoch(digest="other")])
     with store.transaction():
         store.put_epochs([_epoch(digest="other", file_hash="h2")], replace=True)
@@ -256,4 +273,5 @@ def test_delete_site_takes_its_epochs_and_files_and_nothing_else(store):
     assert store.get_site("s1") is None and store.epochs("s1") == []
     assert not store.file_known("hash-s1") and store.file_known("hash-s2")
     assert len(store.epochs("s2")) == 2
-    assert store._conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+    if isinstance(store, SQLiteStore):
+        assert store._conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)

@@ -96,7 +96,9 @@ def ingest(**options: Any) -> None:
     ingested are recognised by content and skipped.
 
     Exit status: 0 every file stored or unchanged; 1 some file rejected (the
-    others are stored); 2 usage error; 3 the store cannot be opened or used;
+    others are stored); 2 usage error (also a --db URL of an unknown scheme,
+    or a postgresql:// URL without psycopg installed); 3 the store cannot be
+    opened or used;
     4 internal error (a bug: one line, no traceback; GPRWARN_DEBUG=1 shows
     it); 130 interrupted by Ctrl-C (what was stored is reported). When
     several apply: 130, then 3, then 4, then 1.
@@ -150,7 +152,12 @@ def _ingest(
 ) -> int:
     """Run the batch, print what it did; the exit code."""
     from gprwarn.core import WarningSettings
-    from gprwarn.exceptions import IngestInterrupted, LearnedModelError, StoreError
+    from gprwarn.exceptions import (
+        IngestInterrupted,
+        LearnedModelError,
+        StoreConfigError,
+        StoreError,
+    )
     from gprwarn.learn.rule import model_setting
     from gprwarn.site.ingest import (
         FAILED,
@@ -160,7 +167,7 @@ def _ingest(
         expand_paths,
         ingest_paths,
     )
-    from gprwarn.store import resolve_db_path
+    from gprwarn.store import store_name
 
     try:
         chosen = model_setting(model)  # loaded once now: a bad model fails before any file
@@ -235,10 +242,14 @@ def _ingest(
             )
     except IngestInterrupted:
         code = EXIT_INTERRUPTED
+    except StoreConfigError as exc:
+        # The --db value itself cannot name a usable store here: a usage error.
+        click.echo(f"gprwarn ingest: {exc}", err=True)
+        code = EXIT_USAGE
     except (StoreError, sqlite3.Error) as exc:
         # sqlite3.Error: mid-batch (a read-only store file, a full disk, a lock held
         # for minutes); the store's own errors already name it.
-        message = str(exc) if isinstance(exc, StoreError) else f"{resolve_db_path(db)}: {exc}"
+        message = str(exc) if isinstance(exc, StoreError) else f"{store_name(db)}: {exc}"
         click.echo(f"gprwarn ingest: {message}", err=True)
         code = EXIT_STORE
     except Exception as exc:

@@ -208,7 +208,7 @@ def _status_rows(
     """The status rows of the named sites (all when none), or why there are none."""
     from gprwarn.exceptions import StoreError
     from gprwarn.site.status import site_status
-    from gprwarn.store import open_store, resolve_db_path
+    from gprwarn.store import open_store, store_name
 
     try:
         # Read-only: a store in a directory cron's user cannot write is still read,
@@ -219,7 +219,7 @@ def _status_rows(
     with store:
         wanted = list(sites) or store.site_ids()
         if not wanted:
-            return f"the store {resolve_db_path(db)} holds no site yet"
+            return f"the store {store_name(db)} holds no site yet"
         return [
             site_status(store, s, max_age_s=max_age_s, stale_level=stale_level) for s in wanted
         ]

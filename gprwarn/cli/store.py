@@ -22,10 +22,10 @@ def forget(sites: tuple[str, ...], db: str | None, yes: bool) -> None:
     transaction, or none when one of them is unknown. Exit status 0, or 1
     (one line, ``gprwarn forget: ...``) when nothing was removed.
     """
-    from gprwarn.store import open_store, resolve_db_path
+    from gprwarn.store import open_store, store_name
 
     with one_line_errors("forget"):
-        path = resolve_db_path(db)
+        path = store_name(db)
         with open_store(db, create=False) as store:
             unknown = [s for s in sites if store.get_site(s) is None]
             if unknown:
@@ -36,7 +36,7 @@ def forget(sites: tuple[str, ...], db: str | None, yes: bool) -> None:
                 click.confirm(
                     f"Remove {', '.join(sites)} and all their epochs from {path}?", abort=True
                 )
-            with store.transaction():
+            with store.transaction(sites):
                 gone = {s: store.delete_site(s) for s in sites}
     for site_id, epochs in gone.items():
         click.echo(f"forgot site {site_id}: {epochs} epochs removed from {path}")

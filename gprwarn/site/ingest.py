@@ -41,7 +41,7 @@ from gprwarn.site.assess import reevaluate
 from gprwarn.site.lifeline import die_with_parent, forkserver_environment, hold_lifeline
 from gprwarn.site.records import epoch_record, new_site, region_positions
 from gprwarn.site.status import FOUNDED_WITHOUT_EVENT_0
-from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db_path
+from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db
 from gprwarn.survey import read_survey
 
 #: What ``ingest`` did with one file.
@@ -426,7 +426,8 @@ def _commit(
     content_hash: str,
     replace: bool,
 ) -> FileResult:
-    with store.transaction():
+    # The site's lock: on a server store, writers of other sites go on meanwhile.
+    with store.transaction(site.site_id):
         current = store.get_site(site.site_id)
         if current is None:
             store.put_site(site)
@@ -562,7 +563,7 @@ def ingest_paths(
     Parameters
     ----------
     db
-        The store (resolved by :func:`gprwarn.store.resolve_db_path`).
+        The store (resolved by :func:`gprwarn.store.resolve_db`).
     jobs
         Worker processes. netCDF/HDF5 is not thread-safe, so files are spread
         over processes, each with its own store connection; SQLite's write
@@ -602,7 +603,7 @@ def ingest_paths(
         if on_result is not None:
             on_result(result)
 
-    db_path = str(resolve_db_path(db))
+    db_path = resolve_db(db)  # a URL stays a URL
     # What every file is ingested with (ingest_file's keywords).
     options = {
         "replace": replace,

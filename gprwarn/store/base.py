@@ -115,8 +115,19 @@ class Store(ABC):
     """
 
     @abstractmethod
-    def transaction(self) -> AbstractContextManager[None]:
-        """A write transaction: all writes inside it are stored whole or not at all."""
+    def transaction(
+        self, site_id: str | Sequence[str] | None = None
+    ) -> AbstractContextManager[None]:
+        """A write transaction: all writes inside it are stored whole or not at all.
+
+        Parameters
+        ----------
+        site_id
+            The site (or sites) the transaction writes. A backend may then lock
+            only those sites, so that writers of different sites do not wait
+            for each other (PostgreSQL); None locks the whole store. The SQLite
+            store ignores it: one lock for the file.
+        """
 
     @abstractmethod
     def site_ids(self) -> list[str]:

@@ -290,7 +290,8 @@ class SQLiteStore(Store):
     # ------------------------------------------------------------ transactions
 
     @contextmanager
-    def transaction(self) -> Iterator[None]:
+    def transaction(self, site_id: str | Sequence[str] | None = None) -> Iterator[None]:
+        # site_id is ignored: SQLite has one write lock for the whole file.
         if self._in_transaction:
             raise StoreError("transactions do not nest")
         if self.read_only:

@@ -1,0 +1,505 @@
+"""The server store: one PostgreSQL database shared by many ingest hosts and dashboards.
+
+The schema, the migrations' semantics and the encodings are the SQLite
+store's (:mod:`gprwarn.store.sqlite`), so a store can move between the two
+without translation:
+
+- arrays are ``bytea``, little-endian float64 (block ids int64), as SQLite's
+  blobs;
+- JSON is the very text the SQLite store writes, in ``text`` columns:
+  features may be NaN by definition and ``jsonb`` rejects NaN and Infinity;
+- a ``schema_version`` table and a list of migrations, applied in one
+  transaction under an exclusive lock; a store written by a newer gprwarn is
+  refused rather than misread.
+
+Locking. Every write transaction takes an advisory transaction lock at its
+start (PostgreSQL drops it at commit, at rollback and when the connection
+dies, so a killed writer never leaves it held):
+
+- a transaction for a site (``store.transaction(site_id)``, what ingest uses)
+  takes the store's global lock *shared* and the site's lock exclusive: two
+  writers of the same site serialise, whatever host they run on, and writers
+  of different sites never wait for each other;
+- a transaction without a site (migrations) takes the global lock
+  exclusive, so it waits for every writer and every writer waits for it.
+
+Statements run at PostgreSQL's default isolation, READ COMMITTED: each one
+sees everything committed before it began, so a writer that waited for a
+site's lock reads what the previous holder committed.
+
+The password comes from ``PGPASSWORD`` or ``~/.pgpass`` (libpq reads them) or
+the URL itself; messages name the store by its URL with any password removed
+(:func:`redact_url`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time as _time
+import urllib.parse
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+from gprwarn.exceptions import StoreConfigError, StoreError
+from gprwarn.store.base import (
+    Assessment,
+    EpochRecord,
+    EpochSummary,
+    SiteRecord,
+    Store,
+)
+from gprwarn.store.sqlite import _blob, _floats, _json
+
+#: Seconds to wait for the server to answer a connection.
+CONNECT_TIMEOUT_S = 10
+
+#: What to say when the driver is missing.
+NEEDS_DRIVER = "PostgreSQL store needs psycopg 3: pip install 'gprwarn[postgres]'"
+
+#: migrations[i] takes the schema from version i to version i + 1; the same
+#: steps, tables and columns as :data:`gprwarn.store.sqlite.MIGRATIONS`.
+MIGRATIONS: tuple[str, ...] = (
+    """
+    CREATE TABLE sites (
+        site_id      TEXT PRIMARY KEY,
+        reference_ns BIGINT NOT NULL,
+        region_ids   BYTEA NOT NULL,              -- int64 little-endian, nearest the centre first
+        reference    TEXT NOT NULL,               -- JSON: gprwarn.rules.Reference
+        settings     TEXT NOT NULL,               -- JSON: gprwarn.rules.WarningSettings
+        created_at   DOUBLE PRECISION NOT NULL
+    );
+    CREATE TABLE epochs (
+        site_id     TEXT NOT NULL REFERENCES sites(site_id),
+        time_ns     BIGINT NOT NULL,
+        digest      TEXT NOT NULL,
+        source      TEXT NOT NULL,
+        file_hash   TEXT NOT NULL,
+        event       BIGINT,
+        sigma       DOUBLE PRECISION,
+        dims        INTEGER NOT NULL,
+        n_region    INTEGER NOT NULL,
+        n_missing   INTEGER NOT NULL,
+        positions   BYTEA NOT NULL,               -- float64 little-endian (n_region, dims)
+        h0          BYTEA NOT NULL,
+        h1          BYTEA NOT NULL,
+        features    TEXT NOT NULL,                -- JSON text: NaN and Infinity allowed
+        truth       TEXT NOT NULL,
+        level       INTEGER NOT NULL,
+        findings    TEXT NOT NULL,
+        ingested_at DOUBLE PRECISION NOT NULL,
+        PRIMARY KEY (site_id, time_ns)
+    );
+    CREATE TABLE files (
+        file_hash   TEXT PRIMARY KEY,
+        path        TEXT NOT NULL,
+        site_id     TEXT NOT NULL,
+        n_epochs    INTEGER NOT NULL,
+        ingested_at DOUBLE PRECISION NOT NULL
+    );
+    CREATE INDEX files_site ON files (site_id);
+    """,
+    # The movement channel: registered block displacements and their noise (JSON).
+    "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
+)
+SCHEMA_VERSION = len(MIGRATIONS)
+
+_SUMMARY_COLUMNS = (
+    "site_id, time_ns, event, sigma, n_missing, n_region, features, level, findings, source, "
+    "movement"
+)
+_EPOCH_COLUMNS = (
+    "site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_region, n_missing, "
+    "positions, h0, h1, features, truth, level, findings, ingested_at, movement"
+)
+
+
+def redact_url(url: str) -> str:
+    """``url`` with any password removed (from the user part and from the query)."""
+    parts = urllib.parse.urlsplit(url)
+    netloc = parts.netloc
+    if "@" in netloc:
+        user, _, host = netloc.rpartition("@")
+        netloc = f"{user.partition(':')[0]}@{host}"
+    query = "&".join(
+        item
+        for item in parts.query.split("&")
+        if item and item.partition("=")[0].lower() != "password"
+    )
+    return urllib.parse.urlunsplit((parts.scheme, netloc, parts.path, query, parts.fragment))
+
+
+def lock_key(name: str) -> int:
+    """A stable signed 64-bit advisory-lock key for ``name`` (the same on every host).
+
+    Python's ``hash()`` is salted per process, so it cannot serve: two hosts
+    must agree on the key of a site.
+    """
+    digest = hashlib.sha256(f"gprwarn:{name}".encode()).digest()
+    return int.from_bytes(digest[:8], "little", signed=True)
+
+
+#: The key of the store-wide lock (migrations exclusive, site writers shared).
+GLOBAL_LOCK = lock_key("store")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+class PostgresStore(Store):
+    """The PostgreSQL store at ``url`` (``postgresql://user@host:port/dbname``).
+
+    Parameters
+    ----------
+    url
+        A libpq connection URI (``postgresql://`` or ``postgres://``).
+    create
+        Create the schema in a database that has none. When False a database
+        without it is a :class:`StoreError` ("no such store"), so a mistyped
+        database name is reported rather than read as an empty store.
+    read_only
+        Open for reading only (``status``, ``history``, ``report``): the
+        session is read-only, nothing is created and writes are refused.
+
+    Raises
+    ------
+    StoreConfigError
+        psycopg 3 is not installed.
+    StoreError
+        The server cannot be reached or the database is not a usable store;
+        the message names the store by its URL, password removed.
+    """
+
+    def __init__(self, url: str, *, create: bool = True, read_only: bool = False, **_: Any):
+        try:
+            import psycopg
+        except ImportError:
+            raise StoreConfigError(NEEDS_DRIVER) from None
+        self.url = url
+        self.name = redact_url(url)
+        self.read_only = read_only
+        self._in_transaction = False
+        self._psycopg = psycopg
+        try:
+            # autocommit: no implicit BEGIN; every write opens its own transaction
+            # in transaction(), and reads see the latest commits.
+            self._conn = psycopg.connect(url, autocommit=True, connect_timeout=CONNECT_TIMEOUT_S)
+        except psycopg.Error as exc:
+            message = f"{self.name}: cannot connect to the store: {_one_line(exc)}"
+            raise StoreError(message) from None
+        try:
+            if read_only:
+                self._conn.execute("SET default_transaction_read_only = on")
+            self._migrate(create=create and not read_only)
+        except psycopg.Error as exc:
+            self._conn.close()
+            message = f"{self.name}: not a usable gprwarn store: {_one_line(exc)}"
+            raise StoreError(message) from None
+        except BaseException:
+            self._conn.close()
+            raise
+
+    # ------------------------------------------------------------ schema
+
+    def schema_version(self) -> int:
+        row = self._conn.execute("SELECT to_regclass('schema_version') IS NOT NULL").fetchone()
+        if row is None or not row[0]:
+            return 0
+        got = self._conn.execute("SELECT version FROM schema_version").fetchone()
+        return 0 if got is None else int(got[0])
+
+    def _migrate(self, *, create: bool) -> None:
+        # Cheap check first: an up-to-date store takes no lock at all.
+        version = self.schema_version()
+        if version == SCHEMA_VERSION:
+            return
+        if version > SCHEMA_VERSION:
+            raise StoreError(
+                f"{self.name}: schema version {version} is newer than this gprwarn "
+                f"understands ({SCHEMA_VERSION}); upgrade gprwarn"
+            )
+        if version == 0 and not create:
+            if self.read_only:
+                raise StoreError(f"{self.name}: not a gprwarn store (no schema version)")
+            raise StoreError(f"no such store: {self.name}")
+        if self.read_only:
+            raise StoreError(
+                f"{self.name}: schema version {version} is older than this gprwarn's "
+                f"({SCHEMA_VERSION}); run 'gprwarn ingest' once to upgrade the store"
+            )
+        with self.transaction():  # no site: the global lock, exclusive
+            version = self.schema_version()  # again, under the lock: another host may have
+            if version > SCHEMA_VERSION:
+                raise StoreError(
+                    f"{self.name}: schema version {version} is newer than this gprwarn "
+                    f"understands ({SCHEMA_VERSION}); upgrade gprwarn"
+                )
+            if version == 0:
+                self._conn.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+                self._conn.execute("INSERT INTO schema_version VALUES (0)")
+            for step in range(version, SCHEMA_VERSION):
+                for statement in MIGRATIONS[step].split(";"):
+                    if statement.strip():
+                        self._conn.execute(statement)
+                self._conn.execute("UPDATE schema_version SET version = %s", (step + 1,))
+
+    # ------------------------------------------------------------ transactions
+
+    @contextmanager
+    def transaction(self, site_id: str | Sequence[str] | None = None) -> Iterator[None]:
+        if self._in_transaction:
+            raise StoreError("transactions do not nest")
+        if self.read_only:
+            raise StoreError(f"{self.name}: the store was opened read-only")
+        sites = [site_id] if isinstance(site_id, str) else list(site_id or [])
+        with self._conn.transaction():
+            if sites:
+                self._conn.execute("SELECT pg_advisory_xact_lock_shared(%s)", (GLOBAL_LOCK,))
+                # Sorted: two writers of overlapping site sets cannot deadlock.
+                for key in sorted({lock_key(f"site:{s}") for s in sites}):
+                    self._conn.execute("SELECT pg_advisory_xact_lock(%s)", (key,))
+            else:
+                self._conn.execute("SELECT pg_advisory_xact_lock(%s)", (GLOBAL_LOCK,))
+            self._in_transaction = True
+            try:
+                yield
+            finally:
+                self._in_transaction = False
+
+    def _require_transaction(self) -> None:
+        if not self._in_transaction:
+            raise StoreError("writes must happen inside store.transaction()")
+
+    # ------------------------------------------------------------ sites
+
+    def site_ids(self) -> list[str]:
+        rows = self._conn.execute("SELECT site_id FROM sites ORDER BY site_id").fetchall()
+        return [r[0] for r in rows]
+
+    def get_site(self, site_id: str) -> SiteRecord | None:
+        import numpy as np
+
+        row = self._conn.execute(
+            "SELECT site_id, reference_ns, region_ids, reference, settings FROM sites "
+            "WHERE site_id = %s",
+            (site_id,),
+        ).fetchone()
+        if row is None:
+            return None
+        return SiteRecord(
+            site_id=row[0],
+            reference_ns=int(row[1]),
+            region_ids=np.frombuffer(bytes(row[2]), dtype="<i8").astype(np.int64),
+            reference=json.loads(row[3]),
+            settings=json.loads(row[4]),
+        )
+
+    def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        row = self._conn.execute(
+            "SELECT reference, settings FROM sites WHERE site_id = %s", (site_id,)
+        ).fetchone()
+        return None if row is None else (json.loads(row[0]), json.loads(row[1]))
+
+    def put_site(self, site: SiteRecord) -> None:
+        import numpy as np
+
+        self._require_transaction()
+        self._conn.execute(
+            "INSERT INTO sites VALUES (%s, %s, %s, %s, %s, %s)",
+            (
+                site.site_id,
+                int(site.reference_ns),
+                np.ascontiguousarray(site.region_ids, dtype="<i8").tobytes(),
+                _json(site.reference),
+                _json(site.settings),
+                _time.time(),
+            ),
+        )
+
+    # ------------------------------------------------------------ epochs
+
+    def epoch_digests(self, site_id: str, times_ns: Sequence[int]) -> dict[int, tuple[str, str]]:
+        rows = self._conn.execute(
+            "SELECT time_ns, digest, source FROM epochs WHERE site_id = %s AND time_ns = ANY(%s)",
+            (site_id, [int(t) for t in times_ns]),
+        ).fetchall()
+        return {int(r[0]): (r[1], r[2]) for r in rows}
+
+    def put_epochs(self, records: Sequence[EpochRecord], *, replace: bool = False) -> None:
+        import numpy as np
+
+        self._require_transaction()
+        now = _time.time()
+        names = [c.strip() for c in _EPOCH_COLUMNS.split(",")]
+        conflict = ""
+        if replace:
+            updates = ", ".join(f"{c} = EXCLUDED.{c}" for c in names[2:])
+            conflict = f" ON CONFLICT (site_id, time_ns) DO UPDATE SET {updates}"
+        insert = (
+            f"INSERT INTO epochs ({_EPOCH_COLUMNS}) VALUES ({', '.join(['%s'] * len(names))})"
+            f"{conflict}"
+        )
+        for r in records:
+            if replace:
+                # The file an old version came from no longer describes the store:
+                # forget its hash, so ingesting it again is not skipped as unchanged.
+                self._conn.execute(
+                    "DELETE FROM files WHERE file_hash IN (SELECT file_hash FROM epochs "
+                    "WHERE site_id = %s AND time_ns = %s)",
+                    (r.site_id, int(r.time_ns)),
+                )
+            positions = np.asarray(r.region_positions, dtype=np.float64)
+            h0, h1 = (np.asarray(d, dtype=np.float64).reshape(-1, 2) for d in r.diagrams[:2])
+            self._conn.execute(
+                insert,
+                (
+                    r.site_id,
+                    int(r.time_ns),
+                    r.digest,
+                    r.source,
+                    r.file_hash,
+                    None if r.event is None else int(r.event),
+                    None if r.sigma is None else float(r.sigma),
+                    int(positions.shape[1]),
+                    int(positions.shape[0]),
+                    int(r.n_missing),
+                    _blob(positions),
+                    _blob(h0),
+                    _blob(h1),
+                    _json({k: float(v) for k, v in r.features.items()}),
+                    _json({k: float(v) for k, v in r.truth.items()}),
+                    int(r.level),
+                    _json(r.findings),
+                    now,
+                    _json({k: float(v) for k, v in r.movement.items()}),
+                ),
+            )
+
+    @staticmethod
+    def _summary(row: Sequence[Any]) -> EpochSummary:
+        return EpochSummary(
+            site_id=row[0],
+            time_ns=int(row[1]),
+            event=None if row[2] is None else int(row[2]),
+            sigma=row[3],
+            n_missing=int(row[4]),
+            n_region=int(row[5]),
+            features=json.loads(row[6]),
+            level=int(row[7]),
+            findings=json.loads(row[8]),
+            source=row[9],
+            movement=json.loads(row[10]),
+        )
+
+    def summaries(
+        self, site_id: str, *, since_ns: int | None = None, lookback: int = 0
+    ) -> list[EpochSummary]:
+        if since_ns is None:
+            rows = self._conn.execute(
+                f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s ORDER BY time_ns",
+                (site_id,),
+            ).fetchall()
+            return [self._summary(r) for r in rows]
+        before = self._conn.execute(
+            f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s AND time_ns < %s "
+            "ORDER BY time_ns DESC LIMIT %s",
+            (site_id, int(since_ns), int(lookback)),
+        ).fetchall()
+        after = self._conn.execute(
+            f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s AND time_ns >= %s "
+            "ORDER BY time_ns",
+            (site_id, int(since_ns)),
+        ).fetchall()
+        return [self._summary(r) for r in [*reversed(before), *after]]
+
+    def epoch_event(self, site_id: str, time_ns: int) -> int | None:
+        row = self._conn.execute(
+            "SELECT event FROM epochs WHERE site_id = %s AND time_ns = %s",
+            (site_id, int(time_ns)),
+        ).fetchone()
+        return None if row is None or row[0] is None else int(row[0])
+
+    def epochs(self, site_id: str) -> list[EpochRecord]:
+        rows = self._conn.execute(
+            "SELECT site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_missing, "
+            "positions, h0, h1, features, truth, level, findings, movement FROM epochs "
+            "WHERE site_id = %s ORDER BY time_ns",
+            (site_id,),
+        ).fetchall()
+        return [
+            EpochRecord(
+                site_id=r[0],
+                time_ns=int(r[1]),
+                digest=r[2],
+                source=r[3],
+                file_hash=r[4],
+                event=None if r[5] is None else int(r[5]),
+                sigma=r[6],
+                region_positions=_floats(bytes(r[9]), int(r[7])),
+                n_missing=int(r[8]),
+                diagrams=[_floats(bytes(r[10]), 2), _floats(bytes(r[11]), 2)],
+                features=json.loads(r[12]),
+                truth=json.loads(r[13]),
+                level=int(r[14]),
+                findings=json.loads(r[15]),
+                movement=json.loads(r[16]),
+            )
+            for r in rows
+        ]
+
+    def set_assessments(self, site_id: str, assessments: Sequence[Assessment]) -> None:
+        self._require_transaction()
+        with self._conn.cursor() as cursor:
+            cursor.executemany(
+                "UPDATE epochs SET level = %s, findings = %s WHERE site_id = %s AND time_ns = %s",
+                [(int(a.level), _json(a.findings), site_id, int(a.time_ns)) for a in assessments],
+            )
+
+    # ------------------------------------------------------------ files
+
+    def delete_site(self, site_id: str) -> int:
+        self._require_transaction()
+        gone = self._conn.execute("DELETE FROM epochs WHERE site_id = %s", (site_id,)).rowcount
+        self._conn.execute("DELETE FROM files WHERE site_id = %s", (site_id,))
+        self._conn.execute("DELETE FROM sites WHERE site_id = %s", (site_id,))
+        return int(gone)
+
+    def file_known(self, file_hash: str) -> bool:
+        row = self._conn.execute("SELECT 1 FROM files WHERE file_hash = %s", (file_hash,))
+        return row.fetchone() is not None
+
+    def record_file(self, file_hash: str, path: str, site_id: str, n_epochs: int) -> None:
+        self._require_transaction()
+        self._conn.execute(
+            "INSERT INTO files VALUES (%s, %s, %s, %s, %s) ON CONFLICT (file_hash) DO UPDATE "
+            "SET path = EXCLUDED.path, site_id = EXCLUDED.site_id, "
+            "n_epochs = EXCLUDED.n_epochs, ingested_at = EXCLUDED.ingested_at",
+            (file_hash, path, site_id, int(n_epochs), _time.time()),
+        )
+
+    # ------------------------------------------------------------ status
+
+    def latest(self, site_ids: Sequence[str] | None = None) -> list[EpochSummary]:
+        # One query, one index lookup per site (the primary key is (site_id,
+        # time_ns)), whatever the history's length and without a round trip each.
+        columns = ", ".join(f"e.{c.strip()}" for c in _SUMMARY_COLUMNS.split(","))
+        latest_of = (
+            f"CROSS JOIN LATERAL (SELECT {_SUMMARY_COLUMNS} FROM epochs "
+            "WHERE epochs.site_id = w.site_id ORDER BY time_ns DESC LIMIT 1) e"
+        )
+        if site_ids is None:
+            rows = self._conn.execute(
+                f"SELECT {columns} FROM sites w {latest_of} ORDER BY w.site_id"
+            ).fetchall()
+        else:
+            rows = self._conn.execute(
+                f"SELECT {columns} FROM unnest(%s::text[]) WITH ORDINALITY AS w(site_id, n) "
+                f"{latest_of} ORDER BY w.n",
+                (list(site_ids),),
+            ).fetchall()
+        return [self._summary(r) for r in rows]
+
+    def close(self) -> None:
+        self._conn.close()
