@@ -12,6 +12,7 @@ import hashlib
 import sqlite3
 import subprocess
 import sys
+import threading
 
 import psycopg
 import pytest
@@ -174,3 +175,37 @@ def test_an_sqlite_url_opens_the_same_file_as_its_path(tmp_path):
         store.put_site(_site())
     with open_store(path, read_only=True) as store:
         assert store.site_ids() == ["s1"]
+
+
+def test_a_process_that_waited_for_the_migration_sees_the_schema_made_meanwhile(postgres_url):
+    # Two hosts creating one store at once: the second waits for the first's lock,
+    # then must find the tables made, not try to create them again.
+    result: dict[str, object] = {}
+    with psycopg.connect(postgres_url) as first:  # a transaction open until the block ends
+        first.execute("SELECT pg_advisory_xact_lock(%s)", (pg.GLOBAL_LOCK,))
+        first.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+        first.execute("INSERT INTO schema_version VALUES (%s)", (pg.SCHEMA_VERSION,))
+        for step in pg.MIGRATIONS:
+            for statement in step.split(";"):
+                if statement.strip():
+                    first.execute(statement)
+
+        def second() -> None:
+            try:
+                PostgresStore(postgres_url).close()
+                result["ok"] = True
+            except Exception as exc:
+                result["error"] = exc
+
+        thread = threading.Thread(target=second)
+        thread.start()
+        # Until the second process waits on the lock (a condition, not a delay).
+        with psycopg.connect(postgres_url, autocommit=True) as watcher:
+            while watcher.execute(
+                "SELECT count(*) FROM pg_locks l JOIN pg_database d ON d.oid = l.database "
+                "WHERE locktype = 'advisory' AND NOT granted AND datname = current_database()"
+            ).fetchone() == (0,):
+                assert thread.is_alive(), result
+        first.commit()
+    thread.join()
+    assert result == {"ok": True}

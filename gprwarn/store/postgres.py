@@ -204,7 +204,13 @@ class PostgresStore(Store):
     # ------------------------------------------------------------ schema
 
     def schema_version(self) -> int:
-        row = self._conn.execute("SELECT to_regclass('schema_version') IS NOT NULL").fetchone()
+        # pg_tables by a query, not to_regclass(): a query reads the catalog as of its
+        # own start, so a process that waited for the migration lock sees the tables
+        # the holder committed (to_regclass may answer from a stale catalog cache).
+        row = self._conn.execute(
+            "SELECT count(*) FROM pg_catalog.pg_tables "
+            "WHERE schemaname = current_schema() AND tablename = 'schema_version'"
+        ).fetchone()
         if row is None or not row[0]:
             return 0
         got = self._conn.execute("SELECT version FROM schema_version").fetchone()
