@@ -11,7 +11,9 @@ import click
 F = TypeVar("F", bound=Callable[..., Any])
 
 _DB_HELP = (
-    "The store (SQLite file). Default: $GPRWARN_DB, else "
+    "The store: an SQLite file (PATH, sqlite:///PATH) or a PostgreSQL database "
+    "(postgresql://user@host:port/dbname, password from PGPASSWORD or ~/.pgpass). "
+    "Default: $GPRWARN_DB, else "
     "$XDG_DATA_HOME/gprwarn/gprwarn.sqlite (~/.local/share/gprwarn/gprwarn.sqlite)."
 )
 _DURATION = re.compile(r"^\s*(\d+(?:\.\d*)?)\s*([smhdw]?)\s*$")
@@ -19,7 +21,7 @@ _SECONDS = {"": 1, "s": 1, "m": 60, "h": 3600, "d": 86400, "w": 604800}
 
 
 def db_option(command: F) -> F:
-    """``--db PATH``: the store."""
+    """``--db STORE``: the store, a path or a URL (a plain ``click.Path`` accepts both)."""
     return click.option("--db", type=click.Path(dir_okay=False), default=None, help=_DB_HELP)(
         command
     )
