@@ -272,3 +272,23 @@ def _sha256(path: Path) -> str:
     import hashlib
 
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def test_status_and_history_load_no_numpy_on_either_backend(store_url, three_sites, tmp_path):
+    # status runs from cron on every check: numpy's import is most of its start-up.
+    assert _run("ingest", "--db", store_url, "--model", "none", str(three_sites)).exit_code == 0
+    mods = str(tmp_path / "mods.json")
+    for command in (["status"], ["history", "crit", "--json"]):
+        probe = (
+            "import json, sys\n"
+            "from gprwarn.cli import main\n"
+            "try:\n"
+            f"    main({[*command, '--db', store_url]!r})\n"
+            "except SystemExit as exc:\n"
+            "    code = exc.code\n"
+            f"open({mods!r}, 'w').write(json.dumps([code, sorted(sys.modules)]))\n"
+        )
+        subprocess.run([sys.executable, "-c", probe], capture_output=True, check=True)
+        code, loaded = json.loads(Path(mods).read_text())
+        assert code in (0, 2), command  # it worked: CRITICAL is the worst site's level
+        assert "numpy" not in loaded, command
