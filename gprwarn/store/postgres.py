@@ -328,7 +328,10 @@ class PostgresStore(Store):
 
     def epoch_digests(self, site_id: str, times_ns: Sequence[int]) -> dict[int, tuple[str, str]]:
         rows = self._conn.execute(
-            "SELECT time_ns, digest, source FROM epochs WHERE site_id = %s AND time_ns = ANY(%s)",
+            # bigint[] whatever array type a driver version picks for Python ints
+            # (a numeric[] would cast the key and bypass its index).
+            "SELECT time_ns, digest, source FROM epochs "
+            "WHERE site_id = %s AND time_ns = ANY(%s::bigint[])",
             (site_id, [int(t) for t in times_ns]),
         ).fetchall()
         return {int(r[0]): (r[1], r[2]) for r in rows}
