@@ -172,7 +172,7 @@ class PostgresStore(Store):
         the message names the store by its URL, password removed.
     """
 
-    def __init__(self, url: str, *, create: bool = True, read_only: bool = False, **_: Any):
+    def __init__(self, url: str, *, create: bool = True, read_only: bool = False):
         try:
             import psycopg
         except ImportError:
