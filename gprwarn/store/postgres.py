@@ -50,7 +50,15 @@ from gprwarn.store.base import (
     SiteRecord,
     Store,
 )
-from gprwarn.store.sqlite import _blob, _floats, _json
+from gprwarn.store.rows import (
+    EPOCH_COLUMNS,
+    RECORD_COLUMNS,
+    SUMMARY_COLUMNS,
+    epoch_values,
+    record_from_row,
+    summary_from_row,
+    to_json,
+)
 
 #: Seconds to wait for the server to answer a connection.
 CONNECT_TIMEOUT_S = 10
@@ -104,15 +112,6 @@ MIGRATIONS: tuple[str, ...] = (
     "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
-
-_SUMMARY_COLUMNS = (
-    "site_id, time_ns, event, sigma, n_missing, n_region, features, level, findings, source, "
-    "movement"
-)
-_EPOCH_COLUMNS = (
-    "site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_region, n_missing, "
-    "positions, h0, h1, features, truth, level, findings, ingested_at, movement"
-)
 
 
 def redact_url(url: str) -> str:
@@ -318,8 +317,8 @@ class PostgresStore(Store):
                 site.site_id,
                 int(site.reference_ns),
                 np.ascontiguousarray(site.region_ids, dtype="<i8").tobytes(),
-                _json(site.reference),
-                _json(site.settings),
+                to_json(site.reference),
+                to_json(site.settings),
                 _time.time(),
             ),
         )
@@ -337,17 +336,15 @@ class PostgresStore(Store):
         return {int(r[0]): (r[1], r[2]) for r in rows}
 
     def put_epochs(self, records: Sequence[EpochRecord], *, replace: bool = False) -> None:
-        import numpy as np
-
         self._require_transaction()
         now = _time.time()
-        names = [c.strip() for c in _EPOCH_COLUMNS.split(",")]
+        names = [c.strip() for c in EPOCH_COLUMNS.split(",")]
         conflict = ""
         if replace:
             updates = ", ".join(f"{c} = EXCLUDED.{c}" for c in names[2:])
             conflict = f" ON CONFLICT (site_id, time_ns) DO UPDATE SET {updates}"
         insert = (
-            f"INSERT INTO epochs ({_EPOCH_COLUMNS}) VALUES ({', '.join(['%s'] * len(names))})"
+            f"INSERT INTO epochs ({EPOCH_COLUMNS}) VALUES ({', '.join(['%s'] * len(names))})"
             f"{conflict}"
         )
         for r in records:
@@ -359,69 +356,28 @@ class PostgresStore(Store):
                     "WHERE site_id = %s AND time_ns = %s)",
                     (r.site_id, int(r.time_ns)),
                 )
-            positions = np.asarray(r.region_positions, dtype=np.float64)
-            h0, h1 = (np.asarray(d, dtype=np.float64).reshape(-1, 2) for d in r.diagrams[:2])
-            self._conn.execute(
-                insert,
-                (
-                    r.site_id,
-                    int(r.time_ns),
-                    r.digest,
-                    r.source,
-                    r.file_hash,
-                    None if r.event is None else int(r.event),
-                    None if r.sigma is None else float(r.sigma),
-                    int(positions.shape[1]),
-                    int(positions.shape[0]),
-                    int(r.n_missing),
-                    _blob(positions),
-                    _blob(h0),
-                    _blob(h1),
-                    _json({k: float(v) for k, v in r.features.items()}),
-                    _json({k: float(v) for k, v in r.truth.items()}),
-                    int(r.level),
-                    _json(r.findings),
-                    now,
-                    _json({k: float(v) for k, v in r.movement.items()}),
-                ),
-            )
-
-    @staticmethod
-    def _summary(row: Sequence[Any]) -> EpochSummary:
-        return EpochSummary(
-            site_id=row[0],
-            time_ns=int(row[1]),
-            event=None if row[2] is None else int(row[2]),
-            sigma=row[3],
-            n_missing=int(row[4]),
-            n_region=int(row[5]),
-            features=json.loads(row[6]),
-            level=int(row[7]),
-            findings=json.loads(row[8]),
-            source=row[9],
-            movement=json.loads(row[10]),
-        )
+            self._conn.execute(insert, epoch_values(r, now))
 
     def summaries(
         self, site_id: str, *, since_ns: int | None = None, lookback: int = 0
     ) -> list[EpochSummary]:
         if since_ns is None:
             rows = self._conn.execute(
-                f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s ORDER BY time_ns",
+                f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s ORDER BY time_ns",
                 (site_id,),
             ).fetchall()
-            return [self._summary(r) for r in rows]
+            return [summary_from_row(r) for r in rows]
         before = self._conn.execute(
-            f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s AND time_ns < %s "
+            f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s AND time_ns < %s "
             "ORDER BY time_ns DESC LIMIT %s",
             (site_id, int(since_ns), int(lookback)),
         ).fetchall()
         after = self._conn.execute(
-            f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s AND time_ns >= %s "
+            f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s AND time_ns >= %s "
             "ORDER BY time_ns",
             (site_id, int(since_ns)),
         ).fetchall()
-        return [self._summary(r) for r in [*reversed(before), *after]]
+        return [summary_from_row(r) for r in [*reversed(before), *after]]
 
     def epoch_event(self, site_id: str, time_ns: int) -> int | None:
         row = self._conn.execute(
@@ -432,38 +388,20 @@ class PostgresStore(Store):
 
     def epochs(self, site_id: str) -> list[EpochRecord]:
         rows = self._conn.execute(
-            "SELECT site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_missing, "
-            "positions, h0, h1, features, truth, level, findings, movement FROM epochs "
-            "WHERE site_id = %s ORDER BY time_ns",
+            f"SELECT {RECORD_COLUMNS} FROM epochs WHERE site_id = %s ORDER BY time_ns",
             (site_id,),
         ).fetchall()
-        return [
-            EpochRecord(
-                site_id=r[0],
-                time_ns=int(r[1]),
-                digest=r[2],
-                source=r[3],
-                file_hash=r[4],
-                event=None if r[5] is None else int(r[5]),
-                sigma=r[6],
-                region_positions=_floats(bytes(r[9]), int(r[7])),
-                n_missing=int(r[8]),
-                diagrams=[_floats(bytes(r[10]), 2), _floats(bytes(r[11]), 2)],
-                features=json.loads(r[12]),
-                truth=json.loads(r[13]),
-                level=int(r[14]),
-                findings=json.loads(r[15]),
-                movement=json.loads(r[16]),
-            )
-            for r in rows
-        ]
+        return [record_from_row(r) for r in rows]
 
     def set_assessments(self, site_id: str, assessments: Sequence[Assessment]) -> None:
         self._require_transaction()
         with self._conn.cursor() as cursor:
             cursor.executemany(
                 "UPDATE epochs SET level = %s, findings = %s WHERE site_id = %s AND time_ns = %s",
-                [(int(a.level), _json(a.findings), site_id, int(a.time_ns)) for a in assessments],
+                [
+                    (int(a.level), to_json(a.findings), site_id, int(a.time_ns))
+                    for a in assessments
+                ],
             )
 
     # ------------------------------------------------------------ files
@@ -493,9 +431,9 @@ class PostgresStore(Store):
     def latest(self, site_ids: Sequence[str] | None = None) -> list[EpochSummary]:
         # One query, one index lookup per site (the primary key is (site_id,
         # time_ns)), whatever the history's length and without a round trip each.
-        columns = ", ".join(f"e.{c.strip()}" for c in _SUMMARY_COLUMNS.split(","))
+        columns = ", ".join(f"e.{c.strip()}" for c in SUMMARY_COLUMNS.split(","))
         latest_of = (
-            f"CROSS JOIN LATERAL (SELECT {_SUMMARY_COLUMNS} FROM epochs "
+            f"CROSS JOIN LATERAL (SELECT {SUMMARY_COLUMNS} FROM epochs "
             "WHERE epochs.site_id = w.site_id ORDER BY time_ns DESC LIMIT 1) e"
         )
         if site_ids is None:
@@ -508,7 +446,7 @@ class PostgresStore(Store):
                 f"{latest_of} ORDER BY w.n",
                 (list(site_ids),),
             ).fetchall()
-        return [self._summary(r) for r in rows]
+        return [summary_from_row(r) for r in rows]
 
     def close(self) -> None:
         self._conn.close()

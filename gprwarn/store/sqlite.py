@@ -42,6 +42,15 @@ from gprwarn.store.base import (
     SiteRecord,
     Store,
 )
+from gprwarn.store.rows import (
+    EPOCH_COLUMNS,
+    RECORD_COLUMNS,
+    SUMMARY_COLUMNS,
+    epoch_values,
+    record_from_row,
+    summary_from_row,
+    to_json,
+)
 
 try:
     import fcntl
@@ -49,8 +58,7 @@ except ImportError:  # not POSIX: SQLite's busy handler alone serialises writers
     fcntl = None  # type: ignore[assignment]
 
 if TYPE_CHECKING:
-    import numpy as np
-    import numpy.typing as npt
+    pass
 
 #: Seconds a writer waits for another writer's lock before giving up.
 BUSY_TIMEOUT_S = 120.0
@@ -99,33 +107,6 @@ MIGRATIONS: tuple[str, ...] = (
     "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
-
-_SUMMARY_COLUMNS = (
-    "site_id, time_ns, event, sigma, n_missing, n_region, features, level, findings, source, "
-    "movement"
-)
-
-
-# numpy is imported inside the functions that decode arrays: status reads only
-# JSON and numbers, and skipping numpy's import is a third of its start-up.
-
-
-def _floats(blob: bytes, columns: int) -> npt.NDArray[np.float64]:
-    import numpy as np
-
-    return np.frombuffer(blob, dtype="<f8").reshape(-1, columns).copy()
-
-
-def _blob(values: npt.ArrayLike) -> bytes:
-    import numpy as np
-
-    return np.ascontiguousarray(values, dtype="<f8").tobytes()
-
-
-def _json(value: Any) -> str:
-    # allow_nan: features may be NaN by definition (no qualifying bar); Python's
-    # json round-trips NaN and Infinity, which is all this store needs.
-    return json.dumps(value, separators=(",", ":"), allow_nan=True)
 
 
 class SQLiteStore(Store):
@@ -386,8 +367,8 @@ class SQLiteStore(Store):
                 site.site_id,
                 int(site.reference_ns),
                 np.ascontiguousarray(site.region_ids, dtype="<i8").tobytes(),
-                _json(site.reference),
-                _json(site.settings),
+                to_json(site.reference),
+                to_json(site.settings),
                 _time.time(),
             ),
         )
@@ -406,8 +387,6 @@ class SQLiteStore(Store):
         return out
 
     def put_epochs(self, records: Sequence[EpochRecord], *, replace: bool = False) -> None:
-        import numpy as np
-
         self._require_transaction()
         now = _time.time()
         for r in records:
@@ -419,70 +398,32 @@ class SQLiteStore(Store):
                     "WHERE site_id = ? AND time_ns = ?)",
                     (r.site_id, int(r.time_ns)),
                 )
-            positions = np.asarray(r.region_positions, dtype=np.float64)
-            h0, h1 = (np.asarray(d, dtype=np.float64).reshape(-1, 2) for d in r.diagrams[:2])
             self._conn.execute(
-                f"INSERT {'OR REPLACE ' if replace else ''}INTO epochs VALUES "
-                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    r.site_id,
-                    int(r.time_ns),
-                    r.digest,
-                    r.source,
-                    r.file_hash,
-                    None if r.event is None else int(r.event),
-                    None if r.sigma is None else float(r.sigma),
-                    int(positions.shape[1]),
-                    int(positions.shape[0]),
-                    int(r.n_missing),
-                    _blob(positions),
-                    _blob(h0),
-                    _blob(h1),
-                    _json({k: float(v) for k, v in r.features.items()}),
-                    _json({k: float(v) for k, v in r.truth.items()}),
-                    int(r.level),
-                    _json(r.findings),
-                    now,
-                    _json({k: float(v) for k, v in r.movement.items()}),
-                ),
+                f"INSERT {'OR REPLACE ' if replace else ''}INTO epochs ({EPOCH_COLUMNS}) "
+                f"VALUES ({', '.join('?' * len(EPOCH_COLUMNS.split(',')))})",
+                epoch_values(r, now),
             )
-
-    @staticmethod
-    def _summary(row: Sequence[Any]) -> EpochSummary:
-        return EpochSummary(
-            site_id=row[0],
-            time_ns=int(row[1]),
-            event=row[2],
-            sigma=row[3],
-            n_missing=int(row[4]),
-            n_region=int(row[5]),
-            features=json.loads(row[6]),
-            level=int(row[7]),
-            findings=json.loads(row[8]),
-            source=row[9],
-            movement=json.loads(row[10]),
-        )
 
     def summaries(
         self, site_id: str, *, since_ns: int | None = None, lookback: int = 0
     ) -> list[EpochSummary]:
         if since_ns is None:
             rows = self._conn.execute(
-                f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? ORDER BY time_ns",
+                f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? ORDER BY time_ns",
                 (site_id,),
             ).fetchall()
-            return [self._summary(r) for r in rows]
+            return [summary_from_row(r) for r in rows]
         before = self._conn.execute(
-            f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? AND time_ns < ? "
+            f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? AND time_ns < ? "
             "ORDER BY time_ns DESC LIMIT ?",
             (site_id, int(since_ns), int(lookback)),
         ).fetchall()
         after = self._conn.execute(
-            f"SELECT {_SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? AND time_ns >= ? "
+            f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = ? AND time_ns >= ? "
             "ORDER BY time_ns",
             (site_id, int(since_ns)),
         ).fetchall()
-        return [self._summary(r) for r in [*reversed(before), *after]]
+        return [summary_from_row(r) for r in [*reversed(before), *after]]
 
     def epoch_event(self, site_id: str, time_ns: int) -> int | None:
         row = self._conn.execute(
@@ -492,37 +433,16 @@ class SQLiteStore(Store):
 
     def epochs(self, site_id: str) -> list[EpochRecord]:
         rows = self._conn.execute(
-            "SELECT site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_missing, "
-            "positions, h0, h1, features, truth, level, findings, movement FROM epochs "
-            "WHERE site_id = ? ORDER BY time_ns",
+            f"SELECT {RECORD_COLUMNS} FROM epochs WHERE site_id = ? ORDER BY time_ns",
             (site_id,),
         ).fetchall()
-        return [
-            EpochRecord(
-                site_id=r[0],
-                time_ns=int(r[1]),
-                digest=r[2],
-                source=r[3],
-                file_hash=r[4],
-                event=r[5],
-                sigma=r[6],
-                region_positions=_floats(r[9], int(r[7])),
-                n_missing=int(r[8]),
-                diagrams=[_floats(r[10], 2), _floats(r[11], 2)],
-                features=json.loads(r[12]),
-                truth=json.loads(r[13]),
-                level=int(r[14]),
-                findings=json.loads(r[15]),
-                movement=json.loads(r[16]),
-            )
-            for r in rows
-        ]
+        return [record_from_row(r) for r in rows]
 
     def set_assessments(self, site_id: str, assessments: Sequence[Assessment]) -> None:
         self._require_transaction()
         self._conn.executemany(
             "UPDATE epochs SET level = ?, findings = ? WHERE site_id = ? AND time_ns = ?",
-            [(int(a.level), _json(a.findings), site_id, int(a.time_ns)) for a in assessments],
+            [(int(a.level), to_json(a.findings), site_id, int(a.time_ns)) for a in assessments],
         )
 
     # ------------------------------------------------------------ files
@@ -551,7 +471,7 @@ class SQLiteStore(Store):
         # One indexed lookup per site (the primary key is (site_id, time_ns)),
         # so status stays fast however long the history grows.
         query = (
-            f"SELECT {_SUMMARY_COLUMNS} FROM epochs e WHERE site_id = ? "
+            f"SELECT {SUMMARY_COLUMNS} FROM epochs e WHERE site_id = ? "
             "ORDER BY time_ns DESC LIMIT 1"
         )
         wanted = self.site_ids() if site_ids is None else list(site_ids)
@@ -559,7 +479,7 @@ class SQLiteStore(Store):
         for site_id in wanted:
             row = self._conn.execute(query, (site_id,)).fetchone()
             if row is not None:
-                out.append(self._summary(row))
+                out.append(summary_from_row(row))
         return out
 
     def integrity_check(self) -> str:
