@@ -1,4 +1,4 @@
-"""Epoch rows as both backends store them: the column lists, encoding and decoding.
+"""Site and epoch rows as both backends store them: column lists, encoding and decoding.
 
 The SQLite and PostgreSQL stores keep the same columns in the same order
 (their schemas are one design, their migrations one list each), so one
@@ -16,12 +16,14 @@ import json
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from gprwarn.store.base import EpochRecord, EpochSummary
+from gprwarn.store.base import EpochRecord, EpochSummary, SiteRecord
 
 if TYPE_CHECKING:
     import numpy as np
     import numpy.typing as npt
 
+#: What :func:`site_from_row` reads.
+SITE_COLUMNS = "site_id, reference_ns, region_ids, reference, settings"
 #: What status and the rule engine read of an epoch (:func:`summary_from_row`).
 SUMMARY_COLUMNS = (
     "site_id, time_ns, event, sigma, n_missing, n_region, features, level, findings, source, "
@@ -126,4 +128,31 @@ def record_from_row(r: Sequence[Any]) -> EpochRecord:
         level=int(r[14]),
         findings=json.loads(r[15]),
         movement=json.loads(r[16]),
+    )
+
+
+def site_values(site: SiteRecord, created_at: float) -> tuple[Any, ...]:
+    """The row of ``site`` in the sites table's order (region ids as little-endian int64)."""
+    import numpy as np
+
+    return (
+        site.site_id,
+        int(site.reference_ns),
+        np.ascontiguousarray(site.region_ids, dtype="<i8").tobytes(),
+        to_json(site.reference),
+        to_json(site.settings),
+        created_at,
+    )
+
+
+def site_from_row(row: Sequence[Any]) -> SiteRecord:
+    """A site from a row of :data:`SITE_COLUMNS`."""
+    import numpy as np
+
+    return SiteRecord(
+        site_id=row[0],
+        reference_ns=int(row[1]),
+        region_ids=np.frombuffer(bytes(row[2]), dtype="<i8").astype(np.int64),
+        reference=json.loads(row[3]),
+        settings=json.loads(row[4]),
     )

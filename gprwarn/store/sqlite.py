@@ -45,9 +45,12 @@ from gprwarn.store.base import (
 from gprwarn.store.rows import (
     EPOCH_COLUMNS,
     RECORD_COLUMNS,
+    SITE_COLUMNS,
     SUMMARY_COLUMNS,
     epoch_values,
     record_from_row,
+    site_from_row,
+    site_values,
     summary_from_row,
     to_json,
 )
@@ -334,22 +337,10 @@ class SQLiteStore(Store):
         return [r[0] for r in rows]
 
     def get_site(self, site_id: str) -> SiteRecord | None:
-        import numpy as np
-
         row = self._conn.execute(
-            "SELECT site_id, reference_ns, region_ids, reference, settings FROM sites "
-            "WHERE site_id = ?",
-            (site_id,),
+            f"SELECT {SITE_COLUMNS} FROM sites WHERE site_id = ?", (site_id,)
         ).fetchone()
-        if row is None:
-            return None
-        return SiteRecord(
-            site_id=row[0],
-            reference_ns=int(row[1]),
-            region_ids=np.frombuffer(row[2], dtype="<i8").astype(np.int64),
-            reference=json.loads(row[3]),
-            settings=json.loads(row[4]),
-        )
+        return None if row is None else site_from_row(row)
 
     def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
         row = self._conn.execute(
@@ -358,19 +349,9 @@ class SQLiteStore(Store):
         return None if row is None else (json.loads(row[0]), json.loads(row[1]))
 
     def put_site(self, site: SiteRecord) -> None:
-        import numpy as np
-
         self._require_transaction()
         self._conn.execute(
-            "INSERT INTO sites VALUES (?, ?, ?, ?, ?, ?)",
-            (
-                site.site_id,
-                int(site.reference_ns),
-                np.ascontiguousarray(site.region_ids, dtype="<i8").tobytes(),
-                to_json(site.reference),
-                to_json(site.settings),
-                _time.time(),
-            ),
+            "INSERT INTO sites VALUES (?, ?, ?, ?, ?, ?)", site_values(site, _time.time())
         )
 
     # ------------------------------------------------------------ epochs
