@@ -26,3 +26,13 @@ FEATURE_NAMES: tuple[str, ...] = (
 
 #: Keys after the fourteen: the quantities the thresholds were derived from.
 EXTRA_NAMES: tuple[str, ...] = ("spacing", "long_threshold", "filter_value", "filtration_max")
+
+#: Distances of an epoch's diagrams to the reference's (m): a classic early
+#: signal (diagram distances of granular force networks rise before slip).
+#: :func:`gprwarn.topology.distances.diagram_distances` computes them.
+DISTANCE_NAMES: tuple[str, ...] = (
+    "h0_bottleneck_reference",
+    "h0_wasserstein_reference",
+    "h1_bottleneck_reference",
+    "h1_wasserstein_reference",
+)

@@ -12,6 +12,7 @@ import pytest
 from monitor_sites import site_survey
 
 from gprwarn.core import Level, WarningSettings
+from gprwarn.feature_names import DISTANCE_NAMES
 from gprwarn.site.assess import reevaluate
 from gprwarn.site.ingest import (
     REJECTED,
@@ -72,6 +73,8 @@ def closing_file(tmp_path):
 
 
 def test_one_file_region_features_and_levels(tmp_path, closing_file):
+    import persim  # the test extra has it
+
     from gprwarn.topology import barcodes, features
 
     with open_store(tmp_path / "db.sqlite") as store:
@@ -93,7 +96,15 @@ def test_one_file_region_features_and_levels(tmp_path, closing_file):
                 long_threshold=site.reference["long_threshold"],
                 filter_value=site.reference["filter_value"],
             )
-            assert again == pytest.approx(r.features, nan_ok=True)
+            stored = {k: v for k, v in r.features.items() if k not in DISTANCE_NAMES}
+            assert again == pytest.approx(stored, nan_ok=True)
+            # The distances to the reference epoch's diagrams, by persim (a second library).
+            for dim in (0, 1):
+                ours = r.diagrams[dim][np.isfinite(r.diagrams[dim]).all(axis=1)]
+                theirs = records[0].diagrams[dim]
+                theirs = theirs[np.isfinite(theirs).all(axis=1)]
+                expected = persim.bottleneck(ours, theirs)
+                assert r.features[f"h{dim}_bottleneck_reference"] == pytest.approx(expected)
         levels = _levels(store)
     assert levels[0] == Level.OK and levels[-1] == Level.CRITICAL
     # The level never falls back while the opening keeps closing beyond the band.

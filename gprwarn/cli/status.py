@@ -277,7 +277,8 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
     else:
         click.echo(
             f"{'time':<21} {'event':>5} {'level':<8} {'H1 longest':>10} {'drop':>7} "
-            f"{'band':>6} {'H1':>3} {'moved':>7} {'conv z':>6} {'frame':>6} {'turn':>6}  reason"
+            f"{'band':>6} {'H1':>3} {'W H1':>6} {'moved':>7} {'conv z':>6} {'frame':>6} "
+            f"{'turn':>6}  reason"
         )
         for r in rows:
             event = "" if r["event"] is None else r["event"]
@@ -287,6 +288,7 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
                 f"{_fmt(r['relative_drop'], '.2%', ''):>7} "
                 f"{_fmt(r['noise_band_high'], '.2%', ''):>6} "
                 f"{_fmt(r['h1_count'], 'd', ''):>3} "
+                f"{_fmt(r['h1_wasserstein_reference'], '.3f', ''):>6} "
                 f"{_fmt(r.get('move_max'), '.3f', ''):>7} "
                 f"{_fmt(r.get('move_convergence_z'), '.1f', ''):>6} "
                 f"{_fmt(_frame_shift(r), '.3f', ''):>6} "

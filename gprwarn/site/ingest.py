@@ -39,7 +39,7 @@ from gprwarn.exceptions import IngestInterrupted, PlainFileError, StoreError, Su
 from gprwarn.formatting import iso_time
 from gprwarn.site.assess import reevaluate
 from gprwarn.site.lifeline import die_with_parent, forkserver_environment, hold_lifeline
-from gprwarn.site.records import epoch_record, new_site, region_positions
+from gprwarn.site.records import epoch_record, new_site, reference_diagrams, region_positions
 from gprwarn.site.status import FOUNDED_WITHOUT_EVENT_0
 from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db
 from gprwarn.survey import read_survey
@@ -270,7 +270,11 @@ def ingest_file(
             else:
                 _refuse_an_older_baseline(survey, site, times, name)
             todo = _plan(store, survey, site, times, digests, name, replace)
-            records = [epoch_record(survey, i, site, digests[i], name, content_hash) for i in todo]
+            diagrams = reference_diagrams(site)
+            records = [
+                epoch_record(survey, i, site, digests[i], name, content_hash, diagrams)
+                for i in todo
+            ]
             try:
                 return _commit(
                     store,

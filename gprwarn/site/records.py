@@ -37,6 +37,7 @@ from gprwarn.noise import estimate_drop_std, estimate_noise_band
 from gprwarn.store import EpochRecord, SiteRecord
 from gprwarn.survey import Violation
 from gprwarn.topology import barcodes, features, region_cloud, select_region
+from gprwarn.topology.distances import diagram_distances
 
 
 def reference_index(survey: Any) -> int:
@@ -327,14 +328,37 @@ def _same_blocks(
     return reference_positions[detected]
 
 
+def reference_diagrams(site: SiteRecord) -> list[npt.NDArray[np.float64]] | None:
+    """The H0 and H1 diagrams of the site's reference region (None for a store too old).
+
+    Computed again from the stored reference positions (about a millisecond
+    for 42 blocks) rather than stored: they are those positions' barcodes.
+    """
+    positions = site.reference.get("region_positions")
+    if positions is None:
+        return None
+    cloud = np.asarray(positions, dtype=np.float64).reshape(len(positions), -1)
+    cloud = cloud[np.isfinite(cloud).all(axis=1)]
+    return [np.asarray(d, dtype=np.float64) for d in barcodes(cloud, maxdim=1)[:2]]
+
+
 def epoch_record(
-    survey: Any, index: int, site: SiteRecord, digest: str, source: str, content_hash: str
+    survey: Any,
+    index: int,
+    site: SiteRecord,
+    digest: str,
+    source: str,
+    content_hash: str,
+    reference_barcodes: list[npt.NDArray[np.float64]] | None = None,
 ) -> EpochRecord:
     """One epoch of ``survey`` as the store keeps it for ``site``: region, barcodes, features.
 
     Where the epoch missed region blocks, the features carry the reference's
     longest H1 bar on the same blocks, and (only where the drop would leave
-    the site's band) the noise band's spread on them.
+    the site's band) the noise band's spread on them. The features also carry
+    the bottleneck and Wasserstein distances of the epoch's diagrams to the
+    reference's (``reference_barcodes``, :func:`reference_diagrams`; computed
+    here when not given).
     """
     positions = survey.positions[index]
     cloud, n_missing = region_cloud(positions, survey.block_ids, site.region_ids)
@@ -345,6 +369,10 @@ def epoch_record(
         "filter_value": reference.get("filter_value"),
     }
     feats = features(diagrams, **thresholds) if len(cloud) else {}
+    if reference_barcodes is None:
+        reference_barcodes = reference_diagrams(site)
+    if reference_barcodes is not None and len(cloud):
+        feats.update(diagram_distances(diagrams, reference_barcodes))
     epoch_positions = region_positions(positions, survey.block_ids, site.region_ids)
     if n_missing and len(cloud) and reference.get("region_positions") is not None:
         same_blocks = _same_blocks(

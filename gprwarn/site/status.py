@@ -27,7 +27,7 @@ from gprwarn.core import (
     relative_drop,
     worst,
 )
-from gprwarn.feature_names import EXTRA_NAMES, FEATURE_NAMES
+from gprwarn.feature_names import DISTANCE_NAMES, EXTRA_NAMES, FEATURE_NAMES
 from gprwarn.formatting import iso_time
 from gprwarn.plainfile import jsonable
 from gprwarn.store import Store
@@ -59,12 +59,14 @@ STATUS_KEYS: tuple[str, ...] = (
 )
 
 #: The stored per-epoch features, in order: the fourteen of Table 1, the
-#: quantities their thresholds come from, and the same-blocks reference.
+#: quantities their thresholds come from, the same-blocks reference, and the
+#: distances of the epoch's diagrams to the reference's.
 FEATURE_KEYS: tuple[str, ...] = (
     *FEATURE_NAMES,
     *EXTRA_NAMES,
     SAME_BLOCKS_REFERENCE,
     SAME_BLOCKS_DROP_STD,
+    *DISTANCE_NAMES,
 )
 
 #: Features that count things: integers in the rows.
