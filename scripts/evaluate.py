@@ -44,6 +44,23 @@ TARGET_FALSE_ALARM = 0.01
 TARGET_LEAD_GAIN = 1.0
 
 
+def _selection(info: dict) -> str:
+    """How the model's hyperparameters were chosen, and the other selector's point beside."""
+    from gprwarn.learn.model import OPERATING_FOLDS
+
+    grouped, loo = info.get("grouped_point"), info.get("loo_point")
+    if not grouped or not loo:  # a model trained before the grouped selection
+        return f"leave-one-out error {_fmt(info.get('loo_error'))}."
+    return (
+        f"chosen on {OPERATING_FOLDS} folds of whole training sequences (`gprwarn.lssvm.cv."
+        f"grouped_cv_errors`): error {_fmt(grouped['grouped_error'])} there, leave-one-out "
+        f"error {_fmt(grouped['loo_error'])}. The closed-form leave-one-out selector would "
+        f"have chosen gamma {_fmt(loo['gamma'])}, sigma {_fmt(loo['sigma'])}: leave-one-out "
+        f"error {_fmt(loo['loo_error'])}, but {_fmt(loo['grouped_error'])} on the same "
+        "folds (the epochs of one sequence are alike, and leave-one-out lets them leak)."
+    )
+
+
 def _fmt(x: float | None) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "-"
@@ -637,8 +654,8 @@ def main() -> None:
         f"- Model: `{shown}`"
         f", trained by `scripts/build_default_model.py` on {info.get('sequences')} sequences "
         f"({info.get('epochs')} epochs: {info.get('epochs_per_state')}), LS-SVM "
-        f"gamma {_fmt(info.get('gamma'))}, sigma {_fmt(info.get('sigma'))}, leave-one-out "
-        f"error {_fmt(info.get('loo_error'))}.",
+        f"gamma {_fmt(info.get('gamma'))}, sigma {_fmt(info.get('sigma'))}, "
+        f"{_selection(info)}",
         f"- Gate: `{model.gate}`: the model raises no level on an epoch whose longest H1 bar "
         "is inside its noise band (both edges, at the epoch's uncertainty: the band of "
         "`gprwarn.core`, 4 standard deviations by default), nor where there is no band "

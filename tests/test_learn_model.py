@@ -77,16 +77,41 @@ def test_training_set_labels_every_epoch(sequences):
     assert np.bincount(groups).tolist() == [10] * 8
 
 
-def test_trained_with_the_loo_selector(model, sequences):
+def test_trained_at_the_grouped_point_with_the_loo_point_beside(model, sequences):
+    from sklearn.model_selection import GroupKFold
+
+    from gprwarn.lssvm import LSSVMClassifier, LSSVMClassifierCV
+
     est = model.estimator
-    assert type(est).__name__ == "LSSVMClassifierCV"
-    assert est.gamma_ in GAMMAS
-    assert est.loo_scores_.shape == (4, len(GAMMAS))
-    assert model.info["loo_error"] == pytest.approx(est.loo_scores_.min())
-    assert model.info["epochs_per_state"]["stable"] > 0
+    assert type(est).__name__ == "LSSVMClassifier"
+    info = model.info
+    assert info["selection"] == "grouped" and info["gamma"] == est.gamma in GAMMAS
+    assert info["epochs_per_state"]["stable"] > 0
+    X, y, groups = training_set(sequences)
+    # The grouped point's error, by refitting every fold of whole sequences.
+    wrong = 0
+    for fit, held in GroupKFold(n_splits=8).split(X, y, groups):
+        part = LSSVMClassifier(gamma=est.gamma, sigma=est.sigma).fit(X[fit], y[fit])
+        wrong += int(np.sum(part.predict(X[held]) != y[held]))
+    assert info["grouped_error"] == info["grouped_point"]["grouped_error"] == wrong / len(y)
+    assert info["grouped_error"] <= info["loo_point"]["grouped_error"]
+    # The leave-one-out point is the closed-form selector's, as before.
+    loo = LSSVMClassifierCV(
+        gammas=GAMMAS, sigmas=[f * np.sqrt(X.shape[1]) for f in (0.25, 0.5, 1.0, 2.0)]
+    )
+    loo.fit(X, y)
+    assert info["loo_point"]["gamma"] == loo.gamma_ and info["loo_point"]["sigma"] == loo.sigma_
+    assert info["loo_point"]["loo_error"] == loo.best_score_
     # the separable toy problem is learnt: a clearly collapsed epoch and a quiet one
-    X, y, _ = training_set(sequences)
     assert np.mean(model.predict(X) == y) >= 0.9
+
+
+def test_the_loo_selection_is_kept_on_request(sequences):
+    model = train(sequences, selection="loo")
+    assert type(model.estimator).__name__ == "LSSVMClassifierCV"
+    assert model.info["gamma"] == model.info["loo_point"]["gamma"]
+    with pytest.raises(ValueError, match="selection"):
+        train(sequences, selection="kfold")
 
 
 def test_one_state_cannot_train():
@@ -105,7 +130,7 @@ def test_round_trip_is_bit_identical_and_plain_json(model, sequences, tmp_path):
     assert packed["dtype"] == "<f8" and packed["shape"] == list(model.estimator.X_fit_.shape)
     X, _, _ = training_set(sequences)
     full = load_learned_model(path, full=True)
-    assert type(full.estimator).__name__ == "LSSVMClassifierCV"
+    assert type(full.estimator).__name__ == "LSSVMClassifier"
     np.testing.assert_array_equal(full.estimator.X_fit_, model.estimator.X_fit_)
     np.testing.assert_array_equal(full.decision_function(X), model.decision_function(X))
     np.testing.assert_array_equal(full.predict(X), model.predict(X))
@@ -306,11 +331,12 @@ def test_operating_point_keeps_out_of_site_false_alarms(model, sequences):
     from gprwarn.lssvm import LSSVMClassifier
 
     X, y, groups = training_set(sequences)
-    est = model.estimator
     warn = np.empty(len(y))
     crit = np.empty(len(y))
     for fit_idx, held in GroupKFold(n_splits=min(OPERATING_FOLDS, 8)).split(X, y, groups):
-        part = LSSVMClassifier(gamma=est.gamma_, sigma=est.sigma_).fit(X[fit_idx], y[fit_idx])
+        part = LSSVMClassifier(gamma=model.info["gamma"], sigma=model.info["sigma"]).fit(
+            X[fit_idx], y[fit_idx]
+        )
         warn[held], crit[held] = alarm_scores(part.decision_function(X[held]), part.classes_)
     gates = np.concatenate([seq_gates(s) for s in sequences])
     first = np.r_[True, groups[1:] != groups[:-1]]  # each site's reference epoch, left out

@@ -561,3 +561,26 @@ def test_selection_is_finite_on_duplicates_and_extreme_grids(data):
         cv.fit(X2, y2)
     assert np.all(np.isfinite(cv.loo_scores_))
     assert np.all(np.isfinite(cv.predict(X)))
+
+
+@pytest.mark.parametrize("n_classes", [2, 3])
+def test_grouped_cv_errors_are_those_of_refitting_every_fold(n_classes):
+    from sklearn.model_selection import GroupKFold
+
+    from gprwarn.lssvm.cv import grouped_cv_errors
+
+    rng = np.random.default_rng(11)
+    groups = np.repeat(np.arange(12), 10)
+    # Groups with their own offset: what a grouped split must not let leak.
+    X = rng.normal(size=(120, 3)) + rng.normal(scale=2.0, size=(12, 3))[groups]
+    y = np.digitize(X[:, 0] + 0.5 * X[:, 1], [-1.0, 1.0][: n_classes - 1])
+    gammas, sigmas = [0.1, 10.0, 1e3], [0.5, 2.0]
+    got = grouped_cv_errors(X, y, groups, gammas=gammas, sigmas=sigmas, n_splits=4)
+    expected = np.zeros_like(got)
+    for w, sigma in enumerate(sigmas):
+        for g, gamma in enumerate(gammas):
+            for fit, held in GroupKFold(n_splits=4).split(X, y, groups):
+                model = LSSVMClassifier(gamma=gamma, sigma=sigma).fit(X[fit], y[fit])
+                expected[w, g] += np.sum(model.predict(X[held]) != y[held])
+    assert np.array_equal(got, expected / len(y))
+    assert got.min() < got.max()  # the grid matters: the check is not of a constant

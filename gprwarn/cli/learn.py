@@ -54,8 +54,11 @@ def train(paths: tuple[str, ...], output: Path, name: str, jobs: int) -> None:
     states = ", ".join(f"{k} {v}" for k, v in info["epochs_per_state"].items())
     click.echo(
         f"wrote {output}: {info['sequences']} sequences, {info['epochs']} epochs ({states}); "
-        f"gamma {info['gamma']:.3g}, sigma {info['sigma']:.3g}, "
-        f"leave-one-out error {info['loo_error']:.1%}"
+        f"gamma {info['gamma']:.3g}, sigma {info['sigma']:.3g} (chosen on folds of whole "
+        f"sequences: error {info['grouped_error']:.1%}; leave-one-out error "
+        f"{info['loo_error']:.1%}; the leave-one-out point gamma "
+        f"{info['loo_point']['gamma']:.3g}, sigma {info['loo_point']['sigma']:.3g} errs "
+        f"{info['loo_point']['grouped_error']:.1%} on the same folds)"
     )
 
 

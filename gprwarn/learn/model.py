@@ -1,10 +1,11 @@
 """Training the learned warning model, and writing its plain-data model file.
 
-The model is a three-class :class:`~gprwarn.lssvm.LSSVMClassifierCV` (RBF
+The model is a three-class :class:`~gprwarn.lssvm.LSSVMClassifier` (RBF
 kernel, inputs standardised) on the per-epoch inputs of
 :mod:`gprwarn.learn.inputs`, labelled with the states of
-:mod:`gprwarn.learn.labels`; ``(gamma, sigma)`` are chosen by the closed-form
-leave-one-out selector. Its operating point (thresholds on the two alarm
+:mod:`gprwarn.learn.labels`; ``(gamma, sigma)`` are chosen on folds that hold
+out whole sequences (the closed-form leave-one-out point is kept beside it
+in the model's ``info``). Its operating point (thresholds on the two alarm
 scores) is set on out-of-site decisions of the training epochs, through the
 model's gate (:func:`gprwarn.learn.inputs.gate_open`): false alarms on those
 labelled stable, and CRITICAL on those labelled collapse imminent.
@@ -87,6 +88,9 @@ def out_of_site_decisions(
     y: npt.NDArray[np.int64],
     groups: npt.NDArray[np.int64],
     folds: int = OPERATING_FOLDS,
+    *,
+    gamma: float | None = None,
+    sigma: float | None = None,
 ) -> npt.NDArray[np.float64]:
     """Decision values of every training epoch from a model that saw none of its site's epochs.
 
@@ -94,8 +98,9 @@ def out_of_site_decisions(
     leave-one-epoch-out decisions are optimistic for a new site: the
     operating point is set on these instead. Sites are dealt to ``folds``
     folds (``GroupKFold``); each fold is refitted with the selected
-    ``(gamma, sigma)``; a fold whose training part lacks a state keeps the
-    full model's decisions for it (a state never seen cannot be predicted).
+    ``(gamma, sigma)`` (the estimator's chosen point unless given); a fold
+    whose training part lacks a state keeps the full model's decisions for
+    it (a state never seen cannot be predicted).
     """
     from sklearn.model_selection import GroupKFold
 
@@ -111,7 +116,9 @@ def out_of_site_decisions(
         if not np.array_equal(np.unique(y[fit_idx]), classes):
             continue
         part = LSSVMClassifier(
-            gamma=estimator.gamma_, sigma=estimator.sigma_, compute_loo=False
+            gamma=estimator.gamma_ if gamma is None else gamma,
+            sigma=estimator.sigma_ if sigma is None else sigma,
+            compute_loo=False,
         ).fit(X[fit_idx], y[fit_idx])
         out[held_idx] = np.asarray(part.decision_function(X[held_idx])).reshape(-1, width)
     return out
@@ -237,21 +244,55 @@ def train(
     name: str = "model",
     gammas: Sequence[float] = GAMMAS,
     sigma_factors: Sequence[float] = SIGMA_FACTORS,
+    selection: str = "grouped",
 ) -> LearnedModel:
     """Fit the damage-state classifier on the epochs of labelled sequences.
+
+    Parameters
+    ----------
+    sequences
+        The labelled training sequences.
+    name
+        The model's name in findings.
+    gammas, sigma_factors
+        The hyperparameter grid (widths as multiples of ``sqrt(n_inputs)``).
+    selection
+        ``"grouped"`` (default): the grid point with the smallest error when
+        whole sequences are held out (:data:`OPERATING_FOLDS` folds,
+        :func:`gprwarn.lssvm.cv.grouped_cv_errors`); the epochs of one
+        sequence are alike, and epoch-level leave-one-out lets them leak.
+        ``"loo"``: the closed-form leave-one-out point. Both points and both
+        errors go into the model's ``info`` whichever is chosen.
 
     Raises
     ------
     ValueError
-        When the sequences hold fewer than two states.
+        When the sequences hold fewer than two states, or for an unknown ``selection``.
     """
-    from gprwarn.lssvm import LSSVMClassifierCV
+    from gprwarn.lssvm import LSSVMClassifier, LSSVMClassifierCV
+    from gprwarn.lssvm.cv import grouped_cv_errors
 
+    if selection not in ("grouped", "loo"):
+        raise ValueError(f"selection must be 'grouped' or 'loo', got {selection!r}")
     X, y, groups, is_reference, gates = _training_rows(sequences)
     sigmas = [f * np.sqrt(X.shape[1]) for f in sigma_factors]
-    estimator = LSSVMClassifierCV(gammas=tuple(gammas), sigmas=sigmas)
-    estimator.fit(X, y)
-    decisions = out_of_site_decisions(estimator, X, y, groups)
+    loo = LSSVMClassifierCV(gammas=tuple(gammas), sigmas=sigmas).fit(X, y)
+    grouped = grouped_cv_errors(
+        X, y, groups, gammas=gammas, sigmas=sigmas, n_splits=OPERATING_FOLDS
+    )
+    # Ties (frequent: errors are counts) go to the smaller leave-one-out error.
+    order = np.lexsort((loo.loo_scores_.ravel(), grouped.ravel()))
+    w, g = np.unravel_index(order[0], grouped.shape)
+    w_loo = int(np.argmin(np.abs(np.asarray(sigmas) - loo.sigma_)))
+    g_loo = int(np.argmin(np.abs(np.asarray(gammas) - loo.gamma_)))
+    if selection == "grouped":
+        chosen = (w, g)
+        estimator: Any = LSSVMClassifier(gamma=float(gammas[g]), sigma=float(sigmas[w]))
+        estimator.fit(X, y)
+    else:
+        chosen, estimator = (w_loo, g_loo), loo
+    gamma, sigma = float(gammas[chosen[1]]), float(sigmas[chosen[0]])
+    decisions = out_of_site_decisions(estimator, X, y, groups, gamma=gamma, sigma=sigma)
     # The reference epoch is the site's zero (every input 0) and never alarmed: leave it out
     # of the calibration, as the evaluation leaves it out of the false-alarm rate.
     keep = ~is_reference
@@ -261,9 +302,23 @@ def train(
         "sequences": len(sequences),
         "epochs": len(y),
         "epochs_per_state": counts,
-        "gamma": float(estimator.gamma_),
-        "sigma": float(estimator.sigma_),
-        "loo_error": float(estimator.best_score_),
+        "selection": selection,
+        "gamma": gamma,
+        "sigma": sigma,
+        "loo_error": float(loo.loo_scores_[chosen]),
+        "grouped_error": float(grouped[chosen]),
+        "loo_point": {
+            "gamma": float(loo.gamma_),
+            "sigma": float(loo.sigma_),
+            "loo_error": float(loo.best_score_),
+            "grouped_error": float(grouped[w_loo, g_loo]),
+        },
+        "grouped_point": {
+            "gamma": float(gammas[g]),
+            "sigma": float(sigmas[w]),
+            "loo_error": float(loo.loo_scores_[w, g]),
+            "grouped_error": float(grouped[w, g]),
+        },
     }
     return LearnedModel(estimator, name=name, info=info, operating_point=point, gate=GATE)
 

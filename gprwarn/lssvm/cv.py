@@ -279,3 +279,79 @@ class LSSVMClassifierCV(_SelectorMixin, LSSVMClassifier):
             loo[:, 0] if len(classes) == 2 else loo,
         )
         return self
+
+
+def grouped_cv_errors(
+    X: npt.ArrayLike,
+    y: npt.ArrayLike,
+    groups: npt.ArrayLike,
+    *,
+    gammas: Sequence[float],
+    sigmas: Sequence[float],
+    n_splits: int = 8,
+    standardize: bool = True,
+) -> npt.NDArray[np.float64]:
+    """Grouped k-fold error rate of the RBF LS-SVM classifier at every grid point.
+
+    Leave-one-out lets correlated samples leak: the epochs of one blast
+    sequence are alike, so a model that saw its neighbours in time predicts
+    an epoch well and the chosen point is too flexible for a new site. Here
+    the samples of a group are held out together (``sklearn``'s
+    ``GroupKFold``). Each fold's training part is standardised on its own,
+    as :class:`~gprwarn.lssvm.LSSVMClassifier` would; per fold and width one
+    eigendecomposition of the kernel, then every ``gamma`` costs O(n^2).
+
+    Parameters
+    ----------
+    X : array-like of shape (n_samples, n_features)
+    y : array-like of shape (n_samples,)
+    groups : array-like of shape (n_samples,)
+        The group of every sample (a blast sequence).
+    gammas, sigmas : sequence of float
+        The grid.
+    n_splits : int
+        Folds; at most the number of groups.
+
+    Returns
+    -------
+    ndarray of shape (n_sigmas, n_gammas)
+        The share of samples misclassified when their group was held out:
+        the same decisions as refitting ``LSSVMClassifier(gamma, sigma)`` on
+        every fold (``tests/test_lssvm.py`` checks it against that).
+    """
+    from sklearn.model_selection import GroupKFold
+
+    X_valid = np.asarray(X, dtype=np.float64)
+    y_valid = np.asarray(y)
+    classes = np.unique(y_valid)
+    Y = code_targets(y_valid, classes)
+    gamma_grid = np.asarray(gammas, dtype=np.float64)
+    wrong = np.zeros((len(sigmas), len(gamma_grid)))
+    splitter = GroupKFold(n_splits=min(n_splits, len(np.unique(groups))))
+    for fit_idx, held_idx in splitter.split(X_valid, y_valid, groups):
+        mean, scale = standardization(X_valid[fit_idx], standardize)
+        fit = (X_valid[fit_idx] - mean) / scale
+        held = (X_valid[held_idx] - mean) / scale
+        fit_distances = euclidean_distances(fit, squared=True)
+        held_distances = euclidean_distances(held, fit, squared=True)
+        # A class absent from the training part is a column of -1: its decision stays low.
+        Y_fit = Y[fit_idx]
+        for w, sigma in enumerate(sigmas):
+            K = rbf_from_squared_distances(fit_distances.copy(), float(sigma))
+            eigenvalues, V = np.linalg.eigh(K)
+            eigenvalues = np.clip(eigenvalues, 0.0, None)  # K is PSD; rounding is not
+            K_held = rbf_from_squared_distances(held_distances.copy(), float(sigma))
+            projected = V.T @ np.column_stack([np.ones(len(fit_idx)), Y_fit])
+            for g, gamma in enumerate(gamma_grid):
+                # (K + I/gamma)^-1 [1, Y] through the eigenbasis; then the bordered system.
+                solved = V @ (projected / (eigenvalues + 1.0 / gamma)[:, None])
+                nu, v = solved[:, 0], solved[:, 1:]
+                b = v.sum(axis=0) / nu.sum()
+                alpha = v - np.outer(nu, b)
+                decisions = K_held @ alpha + b
+                if len(classes) == 2:
+                    predicted = (decisions[:, 0] > 0).astype(int)
+                else:
+                    predicted = np.argmax(decisions, axis=1)
+                wrong[w, g] += np.sum(classes[predicted] != y_valid[held_idx])
+    return wrong / len(y_valid)
