@@ -43,15 +43,22 @@ def _finite(diagram: npt.ArrayLike) -> FloatArray:
     return points[np.isfinite(points).all(axis=1)]
 
 
-def _augmented(a: FloatArray, b: FloatArray, metric: str) -> FloatArray:
-    """The ``(m + n) x (m + n)`` cost of matching ``a`` and ``b``, diagonals included.
+def _augmented(
+    diagram_a: npt.ArrayLike, diagram_b: npt.ArrayLike, metric: str
+) -> FloatArray | None:
+    """The ``(m + n) x (m + n)`` cost of matching two diagrams, diagonals included.
+
+    None when both diagrams have no finite point (their distance is 0).
 
     Rows: the points of ``a``, then the diagonal's copies for ``b``; columns:
     the points of ``b``, then the diagonal's copies for ``a``. A point meets
     the diagonal only through its own copy (``inf`` elsewhere); two diagonal
     copies match at no cost.
     """
+    a, b = _finite(diagram_a), _finite(diagram_b)
     m, n = len(a), len(b)
+    if not m and not n:
+        return None
     diff = np.abs(a[:, None, :] - b[None, :, :])
     if metric == "max":
         between = diff.max(axis=2) if m and n else np.zeros((m, n))
@@ -82,10 +89,9 @@ def wasserstein(diagram_a: npt.ArrayLike, diagram_b: npt.ArrayLike) -> float:
     float
         The least total length of a matching; 0 for two empty diagrams.
     """
-    a, b = _finite(diagram_a), _finite(diagram_b)
-    if not len(a) and not len(b):
+    cost = _augmented(diagram_a, diagram_b, "euclidean")
+    if cost is None:
         return 0.0
-    cost = _augmented(a, b, "euclidean")
     rows, cols = linear_sum_assignment(cost)
     return float(cost[rows, cols].sum())
 
@@ -107,10 +113,9 @@ def bottleneck(diagram_a: npt.ArrayLike, diagram_b: npt.ArrayLike) -> float:
     float
         0 for two empty diagrams.
     """
-    a, b = _finite(diagram_a), _finite(diagram_b)
-    if not len(a) and not len(b):
+    cost = _augmented(diagram_a, diagram_b, "max")
+    if cost is None:
         return 0.0
-    cost = _augmented(a, b, "max")
     size = len(cost)
     candidates = np.unique(cost[np.isfinite(cost)])
 
