@@ -82,7 +82,7 @@ def main() -> None:
     parser.add_argument("--campaign", type=Path, default=ROOT / "build" / "campaigns" / "train")
     parser.add_argument("--jobs", type=int, default=2)
     args = parser.parse_args()
-    files = sorted(str(p) for p in args.campaign.glob("seq*.nc"))
+    files = sorted(str(p) for p in args.campaign.glob("*.nc"))
     start = time.perf_counter()
     sequences = load_sequences(files, jobs=args.jobs)
     print(f"{len(sequences)} training sequences ingested in {time.perf_counter() - start:.0f} s")

@@ -16,6 +16,7 @@ from gprwarn.learn.inputs import (
     COUNT_STD_FLOOR,
     DROP_STD_FLOOR,
     INPUT_NAMES,
+    INPUT_SETS,
     TREND_EPOCHS,
     epoch_inputs,
     sequence_inputs,
@@ -42,14 +43,20 @@ def _reference(band=None, sigma=0.02):
     )
 
 
-def _obs(length, count, *, t=0, sigma=0.02, h1_sum=30.0, h0_mean=5.0, missing=0):
+#: What the movement channel stores for an epoch that moved a little (version-2 inputs).
+MOVED = {"move_convergence_z": 1.5, "move_max_z": 2.0, "move_max_z_limit": 5.0}
+
+
+def _obs(
+    length, count, *, t=0, sigma=0.02, h1_sum=30.0, h0_mean=5.0, missing=0, movement=MOVED
+):
     features = {
         "h1_longest_length": length,
         "h1_count": count,
         "h1_length_sum": h1_sum,
         "h0_finite_length_mean": h0_mean,
     }
-    return Observation(t, features, sigma, missing, 40)
+    return Observation(t, features, sigma, missing, 40, movement=movement)
 
 
 def squash(z):
@@ -104,6 +111,26 @@ def test_no_h1_bar_is_a_closed_hole_and_no_features_is_nan():
     assert x["drop"] == 1.0  # relative_drop: no finite bar left means the hole closed
     empty = Observation(0, {}, 0.02, 40, 40)
     assert not np.all(np.isfinite(epoch_inputs(ref, [empty], 0)))
+
+
+def test_version_2_adds_the_movement_channel_in_noise_units():
+    ref = _reference()
+    history = [_obs(20.0, 8.0), _obs(19.0, 9.0)]
+    x2 = dict(zip(INPUT_SETS[2], epoch_inputs(ref, history, 1, version=2), strict=True))
+    x1 = epoch_inputs(ref, history, 1, version=1)
+    assert len(x1) == len(INPUT_SETS[1]) == 10
+    assert [x2[k] for k in INPUT_SETS[1]] == x1.tolist()  # version 1 is version 2's start
+    assert x2["convergence_z"] == pytest.approx(squash(1.5))
+    assert x2["max_move_ratio"] == pytest.approx(squash(2.0 / 5.0))
+
+
+def test_no_movement_statistics_make_version_2_inputs_nan_and_version_1_unchanged():
+    ref = _reference()
+    unmeasured = [_obs(19.0, 9.0, movement={})]
+    assert np.isnan(epoch_inputs(ref, unmeasured, 0, version=2)[-2:]).all()
+    assert np.isfinite(epoch_inputs(ref, unmeasured, 0, version=1)).all()
+    with pytest.raises(ValueError, match="input version"):
+        epoch_inputs(ref, unmeasured, 0, version=3)
 
 
 def test_the_rule_engines_window_gives_the_same_inputs():

@@ -43,7 +43,13 @@ def make_sequence(kind: str, seed: int, epochs: int = 10) -> SiteSequence:
             "h1_length_sum": length + 2.0 * count,
             "h0_finite_length_mean": 5.0 + 0.05 * crown[e],
         }
-        observations.append(Observation(e, feats, 0.02, 0, 42))
+        # The ring converges with the crown, in noise units (sigma 0.02 m over 42 blocks).
+        moved = {
+            "move_convergence_z": crown[e] / 0.4 * np.sqrt(42) / 0.02 / 10 + rng.normal(),
+            "move_max_z": crown[e] / 0.02 + abs(rng.normal()) + 1.0,
+            "move_max_z_limit": 5.17,
+        }
+        observations.append(Observation(e, feats, 0.02, 0, 42, movement=moved))
     return SiteSequence(
         site_id=f"{kind}-{seed}",
         source=f"{kind}-{seed}.nc",
@@ -295,7 +301,9 @@ def test_train_command(tmp_path):
     out = tmp_path / "model.json"
     result = CliRunner().invoke(main, ["train", str(tmp_path), "-o", str(out)])
     assert result.exit_code == 0, result.output
-    assert "2 sequences, 9 epochs" in result.output
+    # 9 epochs, less the collapse's last (1.4 m): its far field moved too, so the
+    # registration is refused and the movement inputs are not measured there.
+    assert "2 sequences, 8 epochs" in result.output
     assert load_learned_model(out).name == "model"
 
     bare = tmp_path / "bare"

@@ -30,14 +30,15 @@ def model():
 
     Trained on the inputs of single epochs of known drop, so its behaviour is known.
     """
-    from gprwarn.learn.inputs import epoch_inputs
+    from gprwarn.learn.inputs import INPUT_SETS, epoch_inputs
 
     drops = np.concatenate([np.linspace(-0.015, 0.015, 20), np.linspace(0.03, 0.09, 20)])
     drops = np.concatenate([drops, np.linspace(0.12, 0.5, 20)])
-    X = np.stack([epoch_inputs(reference(), [obs(20.0 * (1 - d))], 0) for d in drops])
+    # Version 1 (the topology alone): what a model trained before the movement inputs reads.
+    X = np.stack([epoch_inputs(reference(), [obs(20.0 * (1 - d))], 0, 1) for d in drops])
     y = np.repeat([0, 1, 2], 20)
     estimator = LSSVMClassifier(gamma=100.0, sigma=1.0).fit(X, y)
-    return LearnedModel(estimator, name="model")
+    return LearnedModel(estimator, name="model", input_names=INPUT_SETS[1], input_version=1)
 
 
 def reference():
@@ -52,7 +53,8 @@ def obs(length, t=0):
         "h1_length_sum": length,
         "h0_finite_length_mean": 5.0,
     }
-    return Observation(t, feats, 0.02, 0, 42)
+    moved = {"move_convergence_z": 0.0, "move_max_z": 1.0, "move_max_z_limit": 5.17}
+    return Observation(t, feats, 0.02, 0, 42, movement=moved)
 
 
 @pytest.mark.parametrize(
@@ -107,6 +109,14 @@ def test_no_barcode_means_nothing_to_say(model):
     rule = learned.LearnedRule(model)
     assert rule.evaluate(reference(), [Observation(0, {}, 0.02, 42, 42)], 0) is None
     assert rule.lookback == model.trend_epochs
+
+
+def test_a_version_2_model_says_nothing_where_the_movement_was_not_measured():
+    rule = learned.LearnedRule(LearnedModel(_AlwaysImminent(), gate="none"))
+    assert rule.model.input_version == 2
+    assert rule.evaluate(reference(), [obs(14.0)], 0).level == Level.CRITICAL
+    unregistered = dataclasses.replace(obs(14.0), movement={"move_unusable": 4.0})
+    assert rule.evaluate(reference(), [unregistered], 0) is None
 
 
 def test_factory_reads_extra_model_and_default(model, tmp_path, monkeypatch):

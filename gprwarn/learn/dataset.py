@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gprwarn.core import Observation, Reference, WarningSettings, observe
-from gprwarn.learn.inputs import sequence_inputs
+from gprwarn.learn.inputs import INPUT_VERSION, sequence_inputs
 from gprwarn.site.ingest import REJECTED, expand_paths, ingest_paths
 from gprwarn.store import open_store
 from gprwarn.survey import read_survey
@@ -68,8 +68,9 @@ class SiteSequence:
     def n_epochs(self) -> int:
         return len(self.observations)
 
-    def inputs(self) -> npt.NDArray[np.float64]:
-        return sequence_inputs(self.reference, self.observations)
+    def inputs(self, version: int = INPUT_VERSION) -> npt.NDArray[np.float64]:
+        """The model's inputs of every epoch (:mod:`gprwarn.learn.inputs`, that version)."""
+        return sequence_inputs(self.reference, self.observations, version)
 
 
 def load_sequences(

@@ -34,6 +34,21 @@ Inputs (version :data:`INPUT_VERSION`, in :data:`INPUT_NAMES` order):
     of the ring around the opening changes the hole as much as real
     movement does, and the noise band (positions only) does not cover it.
 
+Version 2 adds the movement channel (:mod:`gprwarn.movement`), both in noise
+units and squashed like the z inputs:
+
+``convergence_z``
+    The ring's pooled convergence towards the opening over its noise.
+``max_move_ratio``
+    The largest region block displacement over its noise, divided by what
+    noise alone gives the largest of the region's blocks once in 15,000
+    epochs (``move_max_z / move_max_z_limit``; 1 is the movement rule's line).
+
+Where the movement channel measured nothing (registration refused, no
+position uncertainty, an epoch stored before the channel) these are NaN and
+a version-2 model says nothing for the epoch, as for an epoch without a
+barcode; the rules still speak.
+
 The two noise-scaled inputs and their trends are squashed by
 ``sign(z) * log1p(|z|)``: a site surveyed with a tiny uncertainty turns a
 small real drop into a huge z, and the kernel must still see it as "far
@@ -52,9 +67,8 @@ import numpy.typing as npt
 
 from gprwarn.core import Observation, Reference, drop_band, relative_drop
 
-INPUT_VERSION = 1
-
-INPUT_NAMES: tuple[str, ...] = (
+#: The inputs from the topology (version 1 is these alone).
+TOPOLOGY_INPUTS: tuple[str, ...] = (
     "drop_z",
     "count_z",
     "drop",
@@ -66,6 +80,18 @@ INPUT_NAMES: tuple[str, ...] = (
     "count_z_trend1",
     "missing_fraction",
 )
+#: The inputs from the movement channel, added in version 2.
+MOVEMENT_INPUTS: tuple[str, ...] = ("convergence_z", "max_move_ratio")
+
+#: Every input version this gprwarn computes: a model file names its own, so a
+#: model trained on version 1 keeps working.
+INPUT_SETS: dict[int, tuple[str, ...]] = {
+    1: TOPOLOGY_INPUTS,
+    2: TOPOLOGY_INPUTS + MOVEMENT_INPUTS,
+}
+#: The version new models are trained on.
+INPUT_VERSION = 2
+INPUT_NAMES: tuple[str, ...] = INPUT_SETS[INPUT_VERSION]
 
 #: Epochs before the evaluated one the trend inputs read.
 TREND_EPOCHS = 2
@@ -118,16 +144,28 @@ def _level_inputs(reference: Reference, obs: Observation) -> list[float]:
     ]
 
 
+def _movement_inputs(obs: Observation) -> list[float]:
+    m = obs.movement
+    peak = m.get("move_max_z", math.nan) / m.get("move_max_z_limit", math.nan)
+    return [_squash(m.get("move_convergence_z", math.nan)), _squash(peak)]
+
+
 def epoch_inputs(
-    reference: Reference, history: Sequence[Observation], index: int
+    reference: Reference,
+    history: Sequence[Observation],
+    index: int,
+    version: int = INPUT_VERSION,
 ) -> npt.NDArray[np.float64]:
-    """The inputs of ``history[index]`` (shape ``(len(INPUT_NAMES),)``).
+    """The inputs of ``history[index]`` (shape ``(len(INPUT_SETS[version]),)``).
 
     ``history`` is the site's epochs in time order, as the rule engine passes
     them; the trends read up to :data:`TREND_EPOCHS` epochs before ``index``.
     Non-finite entries mean the epoch has no usable barcode (no H1 bar or no
-    feature at all); the rule says nothing for it.
+    feature at all) or, from version 2, no movement statistics; the rule
+    says nothing for it.
     """
+    if version not in INPUT_SETS:
+        raise ValueError(f"input version must be one of {sorted(INPUT_SETS)}, got {version!r}")
     now = _level_inputs(reference, history[index])
     earlier = [
         _level_inputs(reference, history[index - j]) if index - j >= 0 else now
@@ -136,7 +174,8 @@ def epoch_inputs(
     trends = [now[0] - earlier[0][0], now[0] - earlier[1][0], now[1] - earlier[0][1]]
     obs = history[index]
     missing = [obs.n_missing / max(obs.n_region, 1)]
-    return np.array(now + trends + missing, dtype=np.float64)
+    moved = _movement_inputs(obs) if version >= 2 else []
+    return np.array(now + trends + missing + moved, dtype=np.float64)
 
 
 def gate_open(reference: Reference, obs: Observation) -> bool:
@@ -169,9 +208,9 @@ def sequence_gates(reference: Reference, history: Sequence[Observation]) -> npt.
 
 
 def sequence_inputs(
-    reference: Reference, history: Sequence[Observation]
+    reference: Reference, history: Sequence[Observation], version: int = INPUT_VERSION
 ) -> npt.NDArray[np.float64]:
-    """The inputs of every epoch of a history, shape ``(epochs, len(INPUT_NAMES))``."""
+    """The inputs of every epoch of a history, shape ``(epochs, len(INPUT_SETS[version]))``."""
     if not history:
-        return np.empty((0, len(INPUT_NAMES)))
-    return np.stack([epoch_inputs(reference, history, i) for i in range(len(history))])
+        return np.empty((0, len(INPUT_SETS[version])))
+    return np.stack([epoch_inputs(reference, history, i, version) for i in range(len(history))])

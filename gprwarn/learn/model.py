@@ -29,7 +29,7 @@ import numpy.typing as npt
 
 from gprwarn.learn import labels
 from gprwarn.learn.dataset import SiteSequence
-from gprwarn.learn.inputs import sequence_gates
+from gprwarn.learn.inputs import INPUT_SETS, INPUT_VERSION, sequence_gates
 from gprwarn.learn.predict import (
     GATE,
     LEARN_FORMAT,
@@ -195,14 +195,14 @@ def _detecting_threshold(
 
 
 def _training_rows(
-    sequences: Sequence[SiteSequence],
+    sequences: Sequence[SiteSequence], version: int = INPUT_VERSION
 ) -> tuple[
     npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray, npt.NDArray
 ]:
     """Inputs, states, site index, reference flag and gate of every usable epoch."""
     xs, ys, gs, refs, gates = [], [], [], [], []
     for g, seq in enumerate(sequences):
-        X = seq.inputs()
+        X = seq.inputs(version)
         y = labels.states_from_truth(
             seq.truth,
             opening_height=seq.opening_height,
@@ -245,6 +245,7 @@ def train(
     gammas: Sequence[float] = GAMMAS,
     sigma_factors: Sequence[float] = SIGMA_FACTORS,
     selection: str = "grouped",
+    input_version: int = INPUT_VERSION,
 ) -> LearnedModel:
     """Fit the damage-state classifier on the epochs of labelled sequences.
 
@@ -263,6 +264,8 @@ def train(
         sequence are alike, and epoch-level leave-one-out lets them leak.
         ``"loo"``: the closed-form leave-one-out point. Both points and both
         errors go into the model's ``info`` whichever is chosen.
+    input_version
+        Which inputs of :data:`gprwarn.learn.inputs.INPUT_SETS` the model reads.
 
     Raises
     ------
@@ -274,7 +277,9 @@ def train(
 
     if selection not in ("grouped", "loo"):
         raise ValueError(f"selection must be 'grouped' or 'loo', got {selection!r}")
-    X, y, groups, is_reference, gates = _training_rows(sequences)
+    if input_version not in INPUT_SETS:
+        raise ValueError(f"input_version must be one of {sorted(INPUT_SETS)}")
+    X, y, groups, is_reference, gates = _training_rows(sequences, input_version)
     sigmas = [f * np.sqrt(X.shape[1]) for f in sigma_factors]
     loo = LSSVMClassifierCV(gammas=tuple(gammas), sigmas=sigmas).fit(X, y)
     grouped = grouped_cv_errors(
@@ -320,7 +325,15 @@ def train(
             "grouped_error": float(grouped[w, g]),
         },
     }
-    return LearnedModel(estimator, name=name, info=info, operating_point=point, gate=GATE)
+    return LearnedModel(
+        estimator,
+        name=name,
+        input_names=INPUT_SETS[input_version],
+        input_version=input_version,
+        info=info,
+        operating_point=point,
+        gate=GATE,
+    )
 
 
 def _label_definition() -> dict[str, float]:

@@ -44,7 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gprwarn.exceptions import LearnedModelError
-from gprwarn.learn.inputs import INPUT_NAMES, INPUT_VERSION, TREND_EPOCHS
+from gprwarn.learn.inputs import INPUT_NAMES, INPUT_SETS, INPUT_VERSION, TREND_EPOCHS
 from gprwarn.plainfile import checksum, read_json_object
 
 LEARN_FORMAT = "gprwarn.learn"
@@ -307,13 +307,15 @@ def read_model(path: str | os.PathLike[str]) -> LearnedModel:
     """
     file = str(path)
     document = read_document(path)
-    if document["input_version"] != INPUT_VERSION or document["input_names"] != list(INPUT_NAMES):
+    version = document["input_version"]
+    names = INPUT_SETS.get(version) if isinstance(version, int) else None
+    if names is None or document["input_names"] != list(names):
+        versions = ", ".join(f"{v} {list(n)!r}" for v, n in INPUT_SETS.items())
         raise LearnedModelError(
             file,
             "input_version",
-            f"the model reads inputs version {document['input_version']!r} "
-            f"{document['input_names']!r}; this gprwarn computes version {INPUT_VERSION} "
-            f"{list(INPUT_NAMES)!r}: retrain it with `gprwarn train`",
+            f"the model reads inputs version {version!r} {document['input_names']!r}; this "
+            f"gprwarn computes versions {versions}: retrain it with `gprwarn train`",
         )
     part = document["lssvm"]
     if part["estimator"] not in ("LSSVMClassifier", "LSSVMClassifierCV"):
@@ -335,9 +337,9 @@ def read_model(path: str | os.PathLike[str]) -> LearnedModel:
         estimator = RBFPredictor(params, arrays)
     except (KeyError, TypeError, ValueError) as exc:
         raise LearnedModelError(file, "lssvm.fitted", f"is malformed: {exc}") from None
-    if estimator.n_features_in_ != len(INPUT_NAMES):
+    if estimator.n_features_in_ != len(names):
         raise LearnedModelError(
-            file, "lssvm.fitted.n_features_in_", f"must be {len(INPUT_NAMES)} (one per input)"
+            file, "lssvm.fitted.n_features_in_", f"must be {len(names)} (one per input)"
         )
     known = {s.value for s in State}
     if not set(estimator.classes_.tolist()) <= known:

@@ -82,7 +82,7 @@ class LearnedRule(Rule):
     def evaluate(
         self, reference: Reference, history: Sequence[Observation], index: int
     ) -> Finding | None:
-        x = epoch_inputs(reference, history, index)
+        x = epoch_inputs(reference, history, index, int(self.model.input_version))
         if not all(math.isfinite(v) for v in x):
             return None  # no barcode to read: the coverage rule speaks for such epochs
         if getattr(self.model, "gate", "none") != "none" and not gate_open(
