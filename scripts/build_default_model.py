@@ -133,7 +133,7 @@ def main() -> None:
 
     print(f"campaign: {len(specs)} sequences in {args.campaign} ({t_campaign:.0f} s this run)")
     print(f"ingest (region, noise band, barcodes) of the campaign: {t_features:.1f} s")
-    print(f"training (grouped and leave-one-out selection, refit, operating point): {t_train:.1f} s")
+    print(f"training (grouped and LOO selection, refit, operating point): {t_train:.1f} s")
     print(f"model: {model.info}")
     print(f"wrote {args.out} ({args.out.stat().st_size / 1024:.0f} KiB)")
     print(

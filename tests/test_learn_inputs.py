@@ -47,9 +47,7 @@ def _reference(band=None, sigma=0.02):
 MOVED = {"move_convergence_z": 1.5, "move_max_z": 2.0, "move_max_z_limit": 5.0}
 
 
-def _obs(
-    length, count, *, t=0, sigma=0.02, h1_sum=30.0, h0_mean=5.0, missing=0, movement=MOVED
-):
+def _obs(length, count, *, t=0, sigma=0.02, h1_sum=30.0, h0_mean=5.0, missing=0, movement=MOVED):
     features = {
         "h1_longest_length": length,
         "h1_count": count,
