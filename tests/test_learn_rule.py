@@ -109,11 +109,12 @@ def test_no_barcode_means_nothing_to_say(model):
     rule = learned.LearnedRule(model)
     assert rule.evaluate(reference(), [Observation(0, {}, 0.02, 42, 42)], 0) is None
     assert rule.lookback == model.trend_epochs
+    assert rule.channel == "topology"  # a version-1 model reads the barcode alone
 
 
 def test_a_version_2_model_says_nothing_where_the_movement_was_not_measured():
     rule = learned.LearnedRule(LearnedModel(_AlwaysImminent(), gate="none"))
-    assert rule.model.input_version == 2
+    assert rule.model.input_version == 2 and rule.channel == "topology+movement"
     assert rule.evaluate(reference(), [obs(14.0)], 0).level == Level.CRITICAL
     unregistered = dataclasses.replace(obs(14.0), movement={"move_unusable": 4.0})
     assert rule.evaluate(reference(), [unregistered], 0) is None

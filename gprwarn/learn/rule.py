@@ -79,6 +79,11 @@ class LearnedRule(Rule):
     def lookback(self) -> int:
         return int(self.model.trend_epochs)
 
+    @property
+    def channel(self) -> str:
+        """"topology", or "topology+movement" for a model whose inputs include the movement."""
+        return "topology" if int(self.model.input_version) < 2 else "topology+movement"
+
     def evaluate(
         self, reference: Reference, history: Sequence[Observation], index: int
     ) -> Finding | None:
