@@ -56,7 +56,7 @@ def distance_inputs(seq: SiteSequence) -> np.ndarray:
 def rows(sequences: list[SiteSequence], extras: tuple[str, ...]) -> tuple[np.ndarray, ...]:
     xs, ys, gs = [], [], []
     for g, seq in enumerate(sequences):
-        parts = [seq.inputs()]
+        parts = [seq.inputs(1)]  # version 1: the topology alone
         if "movement" in extras:
             parts.append(movement_inputs(seq))
         if "distances" in extras:
@@ -69,7 +69,7 @@ def rows(sequences: list[SiteSequence], extras: tuple[str, ...]) -> tuple[np.nda
             source=seq.source,
         )
         # Every candidate set is scored on the same epochs: those where all of them exist.
-        full = np.hstack([seq.inputs(), movement_inputs(seq), distance_inputs(seq)])
+        full = np.hstack([seq.inputs(1), movement_inputs(seq), distance_inputs(seq)])
         keep = np.all(np.isfinite(full), axis=1)
         xs.append(X[keep])
         ys.append(y[keep])

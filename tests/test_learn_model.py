@@ -301,10 +301,16 @@ def test_train_command(tmp_path):
     out = tmp_path / "model.json"
     result = CliRunner().invoke(main, ["train", str(tmp_path), "-o", str(out)])
     assert result.exit_code == 0, result.output
-    # 9 epochs, less the collapse's last (1.4 m): its far field moved too, so the
-    # registration is refused and the movement inputs are not measured there.
-    assert "2 sequences, 8 epochs" in result.output
+    assert "2 sequences, 9 epochs" in result.output
     assert load_learned_model(out).name == "model"
+    # Version 2 reads the movement too: the collapse's last epoch (1.4 m) moved its far
+    # field as well, so its registration is refused and the epoch is left out.
+    result = CliRunner().invoke(
+        main, ["train", str(tmp_path), "-o", str(out), "--input-version", "2"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "2 sequences, 8 epochs" in result.output
+    assert load_learned_model(out).input_version == 2
 
     bare = tmp_path / "bare"
     bare.mkdir()

@@ -113,8 +113,13 @@ def test_no_barcode_means_nothing_to_say(model):
 
 
 def test_a_version_2_model_says_nothing_where_the_movement_was_not_measured():
-    rule = learned.LearnedRule(LearnedModel(_AlwaysImminent(), gate="none"))
-    assert rule.model.input_version == 2 and rule.channel == "topology+movement"
+    from gprwarn.learn.inputs import INPUT_SETS
+
+    version_2 = LearnedModel(
+        _AlwaysImminent(), gate="none", input_names=INPUT_SETS[2], input_version=2
+    )
+    rule = learned.LearnedRule(version_2)
+    assert rule.channel == "topology+movement"
     assert rule.evaluate(reference(), [obs(14.0)], 0).level == Level.CRITICAL
     unregistered = dataclasses.replace(obs(14.0), movement={"move_unusable": 4.0})
     assert rule.evaluate(reference(), [unregistered], 0) is None

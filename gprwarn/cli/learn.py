@@ -32,8 +32,16 @@ def _sequences(paths: tuple[str, ...], jobs: int) -> Any:
     help="Model file to write (JSON).",
 )
 @click.option("--name", default="model", show_default=True, help="Rule name of its findings.")
+@click.option(
+    "--input-version",
+    type=click.IntRange(1, 2),
+    default=1,
+    show_default=True,
+    help="The inputs the model reads: 1 the topology alone (the shipped model), "
+    "2 also the movement channel (docs/EVALUATION.md, 'Model inputs').",
+)
 @jobs_option("Worker processes for the barcodes of the files.")
-def train(paths: tuple[str, ...], output: Path, name: str, jobs: int) -> None:
+def train(paths: tuple[str, ...], output: Path, name: str, input_version: int, jobs: int) -> None:
     """Train the learned warning model on labelled survey files (campaigns) in PATHS.
 
     Labels come from the files' ground truth (truth_crown_displacement and
@@ -45,7 +53,7 @@ def train(paths: tuple[str, ...], output: Path, name: str, jobs: int) -> None:
 
     sequences = _sequences(paths, jobs)
     try:
-        model = fit(sequences, name=name)
+        model = fit(sequences, name=name, input_version=input_version)
     except (LabelError, ValueError) as exc:
         click.echo(f"cannot train: {exc}", err=True)
         raise SystemExit(1) from None

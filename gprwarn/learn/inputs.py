@@ -89,8 +89,11 @@ INPUT_SETS: dict[int, tuple[str, ...]] = {
     1: TOPOLOGY_INPUTS,
     2: TOPOLOGY_INPUTS + MOVEMENT_INPUTS,
 }
-#: The version new models are trained on.
-INPUT_VERSION = 2
+#: The version models are trained on unless asked (``gprwarn train --input-version``):
+#: the shipped model's. Version 2 trades CRITICAL lead for specificity on the
+#: held-out campaign (docs/EVALUATION.md), not a gain on both, so the CRITICAL
+#: key stays the topology's.
+INPUT_VERSION = 1
 INPUT_NAMES: tuple[str, ...] = INPUT_SETS[INPUT_VERSION]
 
 #: Epochs before the evaluated one the trend inputs read.

@@ -81,7 +81,7 @@ class LearnedRule(Rule):
 
     @property
     def channel(self) -> str:
-        """"topology", or "topology+movement" for a model whose inputs include the movement."""
+        """ "topology", or "topology+movement" for a model whose inputs include the movement."""
         return "topology" if int(self.model.input_version) < 2 else "topology+movement"
 
     def evaluate(
