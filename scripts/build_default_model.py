@@ -87,6 +87,7 @@ def record_provenance(directory: Path) -> None:
 
 def main() -> None:
     from gprwarn.learn.dataset import load_sequences
+    from gprwarn.learn.inputs import INPUT_VERSION
     from gprwarn.learn.model import save_learned_model, train
     from synth.campaign import plan, progress_line, run_campaign_or_exit
 
@@ -101,6 +102,13 @@ def main() -> None:
     )
     parser.add_argument(
         "--out", type=Path, default=ROOT / "gprwarn" / "data" / "default_model.json"
+    )
+    parser.add_argument(
+        "--input-version",
+        type=int,
+        default=INPUT_VERSION,
+        help="the inputs (gprwarn.learn.inputs.INPUT_SETS); 2 for the candidate that "
+        "reads the movement channel too (build/models/inputs_v2.json, docs/EVALUATION.md)",
     )
     args = parser.parse_args()
 
@@ -122,7 +130,7 @@ def main() -> None:
     )
     t_features = time.perf_counter() - start
     start = time.perf_counter()
-    model = train(sequences, name="model")
+    model = train(sequences, name="model", input_version=args.input_version)
     t_train = time.perf_counter() - start
     model.info["campaign"] = dict(CAMPAIGN)
     prov = args.campaign / "provenance.json"

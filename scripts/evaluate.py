@@ -44,6 +44,66 @@ TARGET_FALSE_ALARM = 0.01
 TARGET_LEAD_GAIN = 1.0
 
 
+#: The name of the candidate model's rows (``--candidate``).
+CANDIDATE = "inputs_v2"
+
+
+def candidate_text(result: object, model: object, candidate: object, path: Path) -> list[str]:
+    """The section on the candidate model that reads the movement inputs too (none without it)."""
+    if candidate is None:
+        return []
+    s = result.scores  # type: ignore[attr-defined]
+    base, cand = s["two_key"], s[f"two_key_{CANDIDATE}"]
+    mine = model.info  # type: ignore[attr-defined]
+    theirs = candidate.info  # type: ignore[attr-defined]
+    shown = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
+
+    def row(name: str, x: object) -> list[str]:
+        return [
+            name,
+            _fmt(x.imminent_critical * 100),  # type: ignore[attr-defined]
+            _fmt(x.damaged_critical * 100),  # type: ignore[attr-defined]
+            _fmt(x.quiet_false_alarm * 100),  # type: ignore[attr-defined]
+            _fmt(x.mean_lead("alarm")),  # type: ignore[attr-defined]
+            _fmt(x.mean_lead("critical")),  # type: ignore[attr-defined]
+        ]
+
+    table = markdown_table(
+        ["two keys with", "imminent CRITICAL %", "damaged CRITICAL %", "quiet alarmed %",
+         "lead, first alarm", "lead, first CRITICAL"],
+        [row("the shipped model (topology inputs)", base),
+         row("the candidate (topology and movement inputs)", cand)],
+    )  # fmt: skip
+    better = (
+        cand.imminent_critical >= base.imminent_critical
+        and cand.damaged_critical <= base.damaged_critical
+        and cand.mean_lead("critical") >= base.mean_lead("critical")
+    )
+    return [
+        "## Model inputs: topology alone, or with the movement channel",
+        "",
+        f"The candidate `{shown}` reads the movement channel's convergence and largest "
+        "block displacement as well (input version 2, `gprwarn.learn.inputs`), trained like "
+        "the shipped model (`python scripts/build_default_model.py --input-version 2 --out "
+        f"{shown}`). On the training campaign, folds of whole sequences: error "
+        f"{_fmt(theirs.get('grouped_error'))} against the shipped model's "
+        f"{_fmt(mine.get('grouped_error'))}. Held out, in the two keys (the rows "
+        f"`model_{CANDIDATE}` and `two_key_{CANDIDATE}` of the table below):",
+        "",
+        table,
+        "",
+        "The candidate is "
+        + (
+            "at least as good on every count: a combination shown better."
+            if better
+            else "not better on every count (a trade, not a gain), so CRITICAL stays with "
+            "the topology key, as the two-key design asks unless a combination is shown "
+            "better."
+        ),
+        "",
+    ]
+
+
 def _selection(info: dict) -> str:
     """How the model's hyperparameters were chosen, and the other selector's point beside."""
     from gprwarn.learn.model import OPERATING_FOLDS
@@ -600,6 +660,13 @@ def main() -> None:
         "(tcp://host:8786) or 'local' (docs/CLUSTER.md)",
     )
     parser.add_argument("--docs", type=Path, default=ROOT / "docs")
+    parser.add_argument(
+        "--candidate",
+        type=Path,
+        default=ROOT / "build" / "models" / "inputs_v2.json",
+        help="another model scored beside the shipped one when the file exists (built by "
+        "scripts/build_default_model.py --input-version 2 --out build/models/inputs_v2.json)",
+    )
     args = parser.parse_args()
 
     specs = plan(**CAMPAIGN)
@@ -616,7 +683,10 @@ def main() -> None:
         [str(args.campaign / f"{s.name}.nc") for s in specs], jobs=args.jobs
     )
     model = load_learned_model(args.model)
-    result = ev.evaluate_sequences(model, sequences)
+    candidate = load_learned_model(args.candidate) if args.candidate.is_file() else None
+    result = ev.evaluate_sequences(
+        model, sequences, candidates={CANDIDATE: candidate} if candidate else None
+    )
     seconds = time.perf_counter() - start
     training = None
     train_dir = ROOT / "build" / "campaigns" / "train"
@@ -745,6 +815,7 @@ def main() -> None:
         "",
         *verdict(result),
         "",
+        *candidate_text(result, model, candidate, args.candidate),
         "## Every method",
         "",
         ev.summary_table(result),

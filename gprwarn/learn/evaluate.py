@@ -282,9 +282,17 @@ def score(
 
 
 def evaluate_sequences(
-    model: Any, sequences: Sequence[SiteSequence], settings: Any = None
+    model: Any,
+    sequences: Sequence[SiteSequence],
+    settings: Any = None,
+    candidates: dict[str, Any] | None = None,
 ) -> Evaluation:
-    """Score the model and the baselines on labelled sequences."""
+    """Score the model and the baselines on labelled sequences.
+
+    ``candidates`` are other models, by name, scored beside the shipped one
+    as ``model_NAME`` and ``two_key_NAME`` (the two keys with that model in
+    the topology key); the baselines stay calibrated on the shipped model.
+    """
     states = [
         labels.states_from_truth(
             s.truth, opening_height=s.opening_height, reference=s.reference_index, source=s.source
@@ -354,6 +362,15 @@ def evaluate_sequences(
         for rm, mv in zip(levels["rules_and_model"], levels["movement"], strict=True)
     ]
     scores["two_key"] = score("two_key", levels["two_key"], states, sequences, collapses)
+    for name, candidate in (candidates or {}).items():
+        own = [model_levels(candidate, s) for s in sequences]
+        levels[f"model_{name}"] = own
+        levels[f"two_key_{name}"] = [
+            np.maximum(np.maximum(r, c), mv)
+            for r, c, mv in zip(levels["rules"], own, levels["movement"], strict=True)
+        ]
+        for key in (f"model_{name}", f"two_key_{name}"):
+            scores[key] = score(key, levels[key], states, sequences, collapses)
     if getattr(model, "gate", "none") != "none":
         import dataclasses
 
@@ -387,7 +404,8 @@ def _num(x: float) -> str:
 
 def methods(ev: Evaluation) -> list[str]:
     """The methods scored, then the diagnostics present."""
-    return [m for m in (*METHODS, *DIAGNOSTICS) if m in ev.scores]
+    known = [m for m in (*METHODS, *DIAGNOSTICS) if m in ev.scores]
+    return known + [m for m in ev.scores if m not in known]  # candidates last
 
 
 def summary_table(ev: Evaluation) -> str:
