@@ -159,3 +159,18 @@ def test_evaluate_command(tmp_path):
     result = CliRunner().invoke(main, ["evaluate", str(data), "--model", str(model)])
     assert result.exit_code == 1
     assert "INVALID" in result.output and "m.json" in result.output
+
+
+def test_a_candidate_is_scored_beside_the_model_with_its_own_two_keys():
+    train_seqs = [make_sequence("collapse", s) for s in range(4)]
+    train_seqs += [make_sequence("quiet", 100 + s) for s in range(4)]
+    model = train(train_seqs)
+    held_out = [make_sequence("collapse", 60 + s) for s in range(2)]
+    held_out += [make_sequence("quiet", 160 + s) for s in range(2)]
+    # The model itself as its own candidate: the same levels, the same scores.
+    result = ev.evaluate_sequences(model, held_out, candidates={"same": model})
+    assert ev.methods(result)[-2:] == ["model_same", "two_key_same"]
+    for mine, theirs in (("model", "model_same"), ("two_key", "two_key_same")):
+        for a, b in zip(result.levels[mine], result.levels[theirs], strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert result.scores[theirs].imminent_critical == result.scores[mine].imminent_critical
