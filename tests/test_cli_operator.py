@@ -271,7 +271,15 @@ def test_the_report_chart_leaves_a_gap_for_an_unusable_epoch(store_path, tmp_pat
     values = np.asarray(measured[0].get_ydata(), dtype=float)
     assert len(values) == n
     assert np.isfinite(values[:3]).all() and np.isnan(values[3:]).all()  # a gap, not a 0 m bar
-    assert "latest drop</th><td>unknown" in (tmp_path / "r" / "index.html").read_text()
+    # the reference, the band and the CRITICAL line leave the same gap (steps: 2 points an epoch)
+    for label in ("reference", "CRITICAL drop"):
+        (line,) = [x for x in ax.get_lines() if x.get_label() == label]
+        steps = np.asarray(line.get_ydata(), dtype=float)
+        assert np.isfinite(steps[:6]).all() and np.isnan(steps[6:]).all(), label
+    grey = [p for p in ax.patches if p.get_label().startswith("not judged")]
+    assert len(grey) == 1 and len(ax.patches) == 3  # a shade per unjudged epoch, one labelled
+    page = (tmp_path / "r" / "index.html").read_text()
+    assert "drop <b>unknown</b>: the latest epoch cannot be judged" in page
 
 
 # ---------------------------------------------------------------- smaller items
@@ -281,7 +289,8 @@ def test_the_report_shows_times_with_z(store_path, tmp_path):
     result = _run("report", "--db", str(store_path), "crit", "-o", str(tmp_path / "r"))
     assert result.exit_code == 0
     page = (tmp_path / "r" / "index.html").read_text()
-    assert "<th>reference epoch</th><td>2026-01-01T00:00:00Z</td>" in page
+    assert "latest epoch <b>2026-01-12T00:00:00Z</b>" in page
+    assert "reference epoch 2026-01-01T00:00:00Z</footer>" in page
 
 
 def test_an_ingest_conflict_names_the_epoch_to_the_nanosecond(tmp_path):

@@ -256,7 +256,7 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
     if as_csv and as_json:
         raise click.UsageError("give at most one of --csv and --json")
     with one_line_errors("history"):
-        from gprwarn.site.status import history_columns, history_rows
+        from gprwarn.site.status import history_rows
         from gprwarn.store import open_store
 
         with open_store(db, read_only=True) as store:
@@ -267,13 +267,9 @@ def history(site: str, db: str | None, as_csv: bool, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(rows, indent=2, allow_nan=False))
     elif as_csv:
-        import csv
+        from gprwarn.site.status import write_history_csv
 
-        # Every row has every column (empty where unknown), so a reader's schema
-        # holds whatever the state of the site.
-        writer = csv.DictWriter(sys.stdout, fieldnames=history_columns(rows), lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
+        write_history_csv(rows, sys.stdout)
     else:
         click.echo(
             f"{'time':<21} {'event':>5} {'level':<8} {'H1 longest':>10} {'drop':>7} "

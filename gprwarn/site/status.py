@@ -7,10 +7,11 @@ standard library only, never numpy (a test checks ``sys.modules``).
 
 from __future__ import annotations
 
+import csv
 import math
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, TextIO
 
 from gprwarn.core import (
     SAME_BLOCKS_DROP_STD,
@@ -263,3 +264,14 @@ def history_rows(store: Store, site_id: str) -> list[dict[str, Any]]:
         )
     columns = history_columns(rows)
     return [{k: row.get(k) for k in columns} for row in rows]
+
+
+def write_history_csv(rows: Sequence[Mapping[str, Any]], stream: TextIO) -> None:
+    """:func:`history_rows` as CSV, a header and one line per epoch, empty where unknown.
+
+    Every row has every column, so a reader's schema holds whatever the state
+    of the site (``gprwarn history --csv`` and the report's ``history.csv``).
+    """
+    writer = csv.DictWriter(stream, fieldnames=history_columns(rows), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
