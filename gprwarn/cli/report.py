@@ -1,4 +1,4 @@
-"""``gprwarn report``: pictures of a site for an engineer."""
+"""``gprwarn report``: the page of a site an engineer reads first."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from gprwarn.cli.options import db_option
     "out_dir",
     required=True,
     type=click.Path(file_okay=False),
-    help="Directory for the PNG files and index.html.",
+    help="Directory for index.html, its PNG pictures and history.csv (created if missing).",
 )
 @click.option(
     "--epoch",
@@ -27,7 +27,12 @@ from gprwarn.cli.options import db_option
     "reference, the first epoch of each new level, and the latest.",
 )
 def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> None:
-    """Pictures of SITE for an engineer: barcodes, longest H1 bar and H1 count over time.
+    """A page of SITE for an engineer: DIR/index.html, its pictures and history.csv.
+
+    The page opens on the latest level, its epoch's age, the drop against its
+    noise band and why; then the longest H1 bar over time, a per-epoch table,
+    the H1 count and the barcodes of the reference, the level changes and the
+    latest epoch (docs/MONITORING.md, "The report").
 
     Exit status 0, or 1 (one line, ``gprwarn report: ...``) when the site is
     not in the store, the store cannot be read or the pictures cannot be written.
