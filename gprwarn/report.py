@@ -479,6 +479,10 @@ def _percent(value: float | None) -> str:
     return "unknown" if value is None else f"{value:.2%}"
 
 
+def _metres(value: float | None) -> str:
+    return "unknown" if value is None else f"{value:.3f} m"
+
+
 def _level_style(name: str) -> str:
     level = Level[name]
     return f"background:{LEVEL_COLORS[level]};color:{LEVEL_TEXT_COLORS[level]}"
@@ -502,8 +506,8 @@ def _summary_html(
     if status["relative_drop"] is not None:
         facts.append(
             f"drop <b>{_percent(status['relative_drop'])}</b> of the longest H1 bar "
-            f"({status['reference_h1_longest_length']:.3f} m at the reference on the blocks "
-            f"detected, {status['h1_longest_length']:.3f} m now); noise band "
+            f"({_metres(status['reference_h1_longest_length'])} at the reference on the blocks "
+            f"detected, {_metres(status['h1_longest_length'])} now); noise band "
             f"{_percent(status['noise_band_low'])} to {_percent(status['noise_band_high'])}, "
             f"CRITICAL beyond {_percent(status['critical_drop'])}"
         )

@@ -350,7 +350,9 @@ window.addEventListener('load', () => {
 </script>"""
 
 
-def _browser() -> str:
+@pytest.fixture(scope="module")
+def browser() -> str:
+    """A headless browser's path; skipped without one, failed without one under CI=true."""
     found = next((b for b in map(shutil.which, BROWSERS) if b), None)
     if found is None:
         if os.environ.get("CI") == "true":
@@ -380,8 +382,7 @@ def _render(browser: str, page: Path, width: int) -> dict:
     return json.loads(html.unescape(found.group(1)))
 
 
-def test_the_page_in_a_real_browser(blast):
-    browser = _browser()
+def test_the_page_in_a_real_browser(browser, blast):
     _, index, _ = blast
     facts = _render(browser, index, 1280)
     assert facts["width"] == 1280
@@ -397,9 +398,8 @@ def test_the_page_in_a_real_browser(blast):
     assert facts["height"] < 2500, facts["height"]  # a 21-epoch site at 1280 px
 
 
-def test_a_broken_image_is_caught_by_the_browser_check(blast, tmp_path):
+def test_a_broken_image_is_caught_by_the_browser_check(browser, blast, tmp_path):
     """The probe is no rubber stamp: a missing picture is reported broken."""
-    browser = _browser()
     _, index, _ = blast
     copy = tmp_path / "out"
     shutil.copytree(index.parent, copy)
