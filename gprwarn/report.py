@@ -243,7 +243,7 @@ def _time_axis(ax: Any, edges: npt.NDArray[np.float64]) -> None:
 
 def _shade_unusable(ax: Any, edges: npt.NDArray[np.float64], judged: Sequence[bool]) -> None:
     """Grey cells where the rules cannot judge an epoch, labelled once in the legend."""
-    label = "not judged: too few blocks detected, or no noise band"
+    label = "not judged (too few blocks detected, or no band)"
     for i, ok in enumerate(judged):
         if not ok:
             ax.axvspan(edges[i], edges[i + 1], color=UNUSABLE_COLOR, alpha=0.45, lw=0, label=label)
@@ -426,7 +426,7 @@ def plot_h1_count(records: Sequence[EpochRecord], reference: Reference, path: Pa
             color="#1565c0",
             linestyle=":",
             linewidth=1,
-            label="most H1 bars noise gives on the reference",
+            label="most H1 bars noise alone gives",
         )
         extent.append(np.array([reference.band.count_high], dtype=np.float64))
     values = np.concatenate(extent)
@@ -440,7 +440,7 @@ def plot_h1_count(records: Sequence[EpochRecord], reference: Reference, path: Pa
     _time_axis(ax, edges)
     ax.set_ylabel("H1 bars")
     ax.grid(alpha=0.3)
-    fig.legend(loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+    fig.legend(loc="outside lower center", ncol=2, fontsize=8, frameon=False)
     return _save(fig, path)
 
 
