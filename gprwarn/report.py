@@ -531,15 +531,29 @@ def _summary_html(
     )
 
 
-def _epoch_table_html(rows: Sequence[Mapping[str, Any]], reference_time: str) -> str:
-    """One line per epoch: time, event, level, drop, H1 count, undetected blocks.
+def _metres(value: float | None) -> str:
+    return "" if value is None else f"{value:.3f} m"
 
-    The reference epoch's line is bold.
+
+def _epoch_table_html(rows: Sequence[Mapping[str, Any]], reference_time: str) -> str:
+    """One line per epoch: time, event, level, drop, H1 count, diagram distance, undetected blocks.
+
+    The reference epoch's line is bold. The distance is the H1 diagram's
+    1-Wasserstein distance to the reference's (m; docs/MONITORING.md): every
+    bar's change at once, where the drop follows one bar.
     """
     e = html.escape
     head = "".join(
         f"<th>{h}</th>"
-        for h in ("time", "event", "level", "drop", "H1 bars", "undetected<br>blocks")
+        for h in (
+            "time",
+            "event",
+            "level",
+            "drop",
+            "H1 bars",
+            "H1 distance<br>to reference",
+            "undetected<br>blocks",
+        )
     )
     lines = []
     for r in rows:
@@ -549,6 +563,7 @@ def _epoch_table_html(rows: Sequence[Mapping[str, Any]], reference_time: str) ->
             f'<span class="tag" style="{_level_style(r["level"])}">{e(r["level"])}</span>',
             _percent(r["relative_drop"]) if r["usable"] else "unknown",
             "" if r["h1_count"] is None else str(r["h1_count"]),
+            _metres(r.get("h1_wasserstein_reference")),
             "" if r["n_missing"] is None else str(r["n_missing"]),
         ]
         row = ' class="reference"' if r["time"] == reference_time else ""

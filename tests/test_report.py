@@ -166,11 +166,13 @@ def test_the_epoch_table_and_csv_are_the_history_commands(blast):
             h["level"],
             f"{h['relative_drop']:.2%}" if h["usable"] else "unknown",
             str(h["h1_count"]),
+            f"{h['h1_wasserstein_reference']:.3f} m",
             str(h["n_missing"]),
         ]
         for h in history
     ]
     assert rows == expected and len(rows) == 21
+    assert rows[0][5] == "0.000 m"  # the reference epoch is its own reference
     csv_text = (index.parent / "history.csv").read_text()
     assert csv_text == _cli("history", "--db", str(db), "--csv", "sample-blast20")
 
