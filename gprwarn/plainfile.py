@@ -70,15 +70,59 @@ def checksum(document: dict[str, Any], keys: Sequence[str] | None = None) -> str
 
 
 def write_json_object(path: str | os.PathLike[str], document: dict[str, Any]) -> None:
-    """Write ``document`` as compact JSON, atomically: the file at ``path`` is replaced
-    only once the new one is completely written, never left half-written.
+    """Write ``document`` as compact JSON, atomically (:func:`write_text_atomically`)."""
+    write_text_atomically(path, json.dumps(document, allow_nan=False, separators=(",", ":")))
+
+
+def write_text_atomically(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` so that no reader ever sees it half-written.
+
+    The text goes to a temporary file in the same directory (so the rename
+    stays on one file system), is flushed to the disk (``fsync``), and is
+    renamed over ``path``: a reader opens the old file or the new one, and a
+    failure at any step (a full disk, a crash before the rename) leaves the old
+    file as it was and no temporary file behind. The temporary name is hidden
+    and ends in ``.tmp``, so a collector reading ``*.prom`` or ``*.json`` in
+    the directory never picks it up. The new file gets the mode a plain
+    ``open`` would give (``0o666`` less the umask), not ``mkstemp``'s owner-only
+    ``0o600``: a monitoring agent running as another user must be able to read it.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
     try:
-        with os.fdopen(fd, "w") as out:
-            json.dump(document, out, allow_nan=False, separators=(",", ":"))
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:  # named for the file asked for, not the temporary one
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
+    try:
+        with os.fdopen(fd, "wb") as out:
+            out.write(text.encode())
+            out.flush()
+            os.fchmod(out.fileno(), 0o666 & ~_umask())
+            os.fsync(out.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
+    _fsync_directory(path.parent)
+
+
+def _umask() -> int:
+    # The only portable way to read the umask is to set it; set it straight back.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Flush the rename itself to the disk, where the system allows it (POSIX does)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems refuse fsync on a directory; the rename is still atomic
+    finally:
+        os.close(fd)
