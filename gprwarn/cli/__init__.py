@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "ingest": "gprwarn.cli.ingest:ingest",
     "status": "gprwarn.cli.status:status",
     "history": "gprwarn.cli.status:history",
+    "export-metrics": "gprwarn.cli.status:export_metrics",
     "report": "gprwarn.cli.report:report",
     "forget": "gprwarn.cli.store:forget",
     "site": "gprwarn.cli.store:site",

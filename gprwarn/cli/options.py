@@ -8,6 +8,8 @@ from typing import Any, TypeVar
 
 import click
 
+from gprwarn.core.state import STALE_LEVELS
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 _DB_HELP = (
@@ -50,3 +52,22 @@ def parse_duration(text: str) -> float:
     if not match:
         raise click.BadParameter(f"{text!r} is not a duration such as 90s, 15m, 36h, 2d or 1w")
     return float(match.group(1)) * _SECONDS[match.group(2)]
+
+
+def stale_options(command: F) -> F:
+    """``--max-age DURATION`` and ``--stale-level keep|unknown``: when a site is stale, and
+    what it then reads as (``max_age`` a text for :func:`parse_duration`)."""
+    command = click.option(
+        "--stale-level",
+        type=click.Choice(STALE_LEVELS),
+        default=None,
+        help="What a stale site reads as: 'keep' the worse of its last level and UNKNOWN (a "
+        "CRITICAL site stays CRITICAL), or 'unknown'. Default: the site's setting, 'keep'.",
+    )(command)
+    return click.option(
+        "--max-age",
+        default=None,
+        metavar="DURATION",
+        help="Stale when the latest survey is older (90s, 15m, 36h, 2d, 1w): UNKNOWN, or the "
+        "last level kept (see --stale-level).",
+    )(command)

@@ -1,9 +1,10 @@
-"""``gprwarn status`` and ``gprwarn history``: what the store says, for people and monitors.
+"""``gprwarn status``, ``history`` and ``export-metrics``: what the store says, for people and
+monitors.
 
 ``status`` runs from cron every few minutes: this module imports click at load
-time and, when run, only the store, the warning core and
-:mod:`gprwarn.site.status` (sqlite3, json): never numpy, scipy, ripser, xarray
-or matplotlib (tests/test_architecture.py checks it).
+time and, when run, only the store, the warning core, :mod:`gprwarn.site.status`
+and :mod:`gprwarn.site.metrics` (sqlite3, json): never numpy, scipy, ripser,
+xarray, matplotlib or a Prometheus client (tests/test_architecture.py checks it).
 """
 
 from __future__ import annotations
@@ -16,8 +17,7 @@ from typing import Any, NoReturn
 
 import click
 
-from gprwarn.cli.options import db_option, json_option, parse_duration
-from gprwarn.core.state import STALE_LEVELS
+from gprwarn.cli.options import db_option, json_option, parse_duration, stale_options
 
 
 class PluginCommand(click.Command):
@@ -146,24 +146,19 @@ def _perfdata(s: dict[str, Any]) -> str:
 @json_option("One JSON object per site, in a list; every object has every key (null: unknown).")
 @click.option("--perfdata", is_flag=True, help="Append monitoring-plugin performance data.")
 @click.option(
-    "--max-age",
-    default=None,
-    metavar="DURATION",
-    help="Stale when the latest survey is older (90s, 15m, 36h, 2d, 1w): UNKNOWN, or the "
-    "last level kept (see --stale-level).",
+    "--openmetrics",
+    is_flag=True,
+    help="Print Prometheus metrics instead of lines: the text format node_exporter's "
+    "textfile collector reads, also valid OpenMetrics 1.0 (it ends with '# EOF'). Same "
+    "exit status. For a file written atomically: gprwarn export-metrics.",
 )
-@click.option(
-    "--stale-level",
-    type=click.Choice(STALE_LEVELS),
-    default=None,
-    help="What a stale site reads as: 'keep' the worse of its last level and UNKNOWN (a "
-    "CRITICAL site stays CRITICAL), or 'unknown'. Default: the site's setting, 'keep'.",
-)
+@stale_options
 def status(
     sites: tuple[str, ...],
     db: str | None,
     as_json: bool,
     perfdata: bool,
+    openmetrics: bool,
     max_age: str | None,
     stale_level: str | None,
 ) -> None:
@@ -174,20 +169,30 @@ def status(
     then WARNING, then UNKNOWN). A usage error, a store that cannot be read
     or any other failure is UNKNOWN too: exit 3, one line.
     """
+    if openmetrics and (as_json or perfdata):
+        raise click.UsageError("--openmetrics goes with neither --json nor --perfdata")
     max_age_s = None if max_age is None else parse_duration(max_age)
     try:
         rows = _status_rows(sites, db, max_age_s, stale_level)
     except Exception as exc:
         from gprwarn.cli.errors import describe
 
-        _unknown_exit(f"gprwarn status: {describe(exc)}", as_json)
-    if isinstance(rows, str):
-        _unknown_exit(rows, as_json)
+        _unknown_exit(f"gprwarn status: {describe(exc)}", as_json, openmetrics)
+    if not rows:
+        if openmetrics:
+            # An empty store is a true state: metrics of no site (its level is UNKNOWN).
+            click.echo(_metrics_text([]), nl=False)
+            raise SystemExit(3)
+        from gprwarn.store import store_name
+
+        _unknown_exit(f"the store {store_name(db)} holds no site yet", as_json)
     from gprwarn.core import Level, severity, worst
 
     level = worst([Level[r["level"]] for r in rows])
     if as_json:
         click.echo(json.dumps(rows, indent=2, allow_nan=False))
+    elif openmetrics:
+        click.echo(_metrics_text(rows), nl=False)
     else:
         rows.sort(key=lambda r: (-severity(r["level"]), r["site_id"]))
         lines = [_status_line(r) for r in rows]
@@ -202,37 +207,81 @@ def status(
     raise SystemExit(int(level))
 
 
+def _metrics_text(rows: list[dict[str, Any]]) -> str:
+    from gprwarn import __version__
+    from gprwarn.site.metrics import metrics_text
+
+    return metrics_text(rows, __version__)
+
+
 def _status_rows(
     sites: tuple[str, ...], db: str | None, max_age_s: float | None, stale_level: str | None
-) -> list[dict[str, Any]] | str:
-    """The status rows of the named sites (all when none), or why there are none."""
-    from gprwarn.exceptions import StoreError
-    from gprwarn.site.status import site_status
-    from gprwarn.store import open_store, store_name
+) -> list[dict[str, Any]]:
+    """The status rows of the named sites (all when none; none in an empty store).
 
-    try:
-        # Read-only: a store in a directory cron's user cannot write is still read,
-        # and a mistyped --db is "no such store", not an empty store.
-        store = open_store(db, read_only=True)
-    except StoreError as exc:
-        return f"gprwarn status: {exc}"
-    with store:
+    Raises
+    ------
+    StoreError
+        When the store cannot be opened or read.
+    """
+    from gprwarn.site.status import site_status
+    from gprwarn.store import open_store
+
+    # Read-only: a store in a directory cron's user cannot write is still read,
+    # and a mistyped --db is "no such store", not an empty store.
+    with open_store(db, read_only=True) as store:
         wanted = list(sites) or store.site_ids()
-        if not wanted:
-            return f"the store {store_name(db)} holds no site yet"
         return [
             site_status(store, s, max_age_s=max_age_s, stale_level=stale_level) for s in wanted
         ]
 
 
-def _unknown_exit(reason: str, as_json: bool) -> NoReturn:
+def _unknown_exit(reason: str, as_json: bool, openmetrics: bool = False) -> NoReturn:
     if as_json:
         from gprwarn.site.status import blank_status
 
         click.echo(json.dumps([blank_status(None, "UNKNOWN", reason)]))
+    elif openmetrics:
+        # Nothing on stdout: a half-true exposition would be scraped as the truth.
+        click.echo(f"UNKNOWN: {_one_line(reason)}", err=True)
     else:
         click.echo(f"UNKNOWN: {_one_line(reason)}")
     raise SystemExit(3)
+
+
+@click.command("export-metrics")
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.argument("sites", nargs=-1)
+@db_option
+@stale_options
+def export_metrics(
+    file: str,
+    sites: tuple[str, ...],
+    db: str | None,
+    max_age: str | None,
+    stale_level: str | None,
+) -> None:
+    """Write the Prometheus metrics of each site (all when none is named) to FILE, atomically.
+
+    The text is what ``gprwarn status --openmetrics`` prints: the format
+    node_exporter's textfile collector reads (name FILE ``*.prom`` in its
+    directory). FILE is replaced whole, through a temporary file in its
+    directory, or not at all.
+
+    Exit status 0 when FILE is written, whatever the levels (they are in the
+    file); 1 when the store cannot be read or FILE cannot be written (one
+    line, ``gprwarn export-metrics: ...``; FILE stays as it was); 2 a usage
+    error.
+    """
+    from gprwarn.cli.errors import one_line_errors
+
+    max_age_s = None if max_age is None else parse_duration(max_age)
+    with one_line_errors("export-metrics"):
+        rows = _status_rows(sites, db, max_age_s, stale_level)
+        text = _metrics_text(rows)
+        from gprwarn.plainfile import write_text_atomically
+
+        write_text_atomically(file, text)
 
 
 @click.command()
