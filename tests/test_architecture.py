@@ -189,10 +189,16 @@ def test_ingest_loads_no_training_labelling_or_evaluation_module(tmp_path):
 
 
 def test_status_and_history_load_no_numpy(tmp_path, sample_store):
-    for command in ("status", "history"):
-        args = [command, "--db", str(sample_store)] + (
-            ["sample-quiet20"] if command == "history" else []
-        )
+    db = ["--db", str(sample_store)]
+    for args in (
+        ["status", *db],
+        ["history", *db, "sample-quiet20"],
+        ["status", "--openmetrics", *db],
+        ["export-metrics", *db, str(tmp_path / "gprwarn.prom")],
+    ):
         loaded = _modules_after(_cli(*args), tmp_path)
         assert "gprwarn.site.status" in loaded  # it did read the store
-        assert "numpy" not in loaded, command
+        assert "numpy" not in loaded, args
+        # the metrics are written by gprwarn itself: the client is for the tests only
+        assert not [m for m in loaded if m.startswith("prometheus_client")], args
+    assert (tmp_path / "gprwarn.prom").read_text().endswith("# EOF\n")

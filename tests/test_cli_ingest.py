@@ -7,6 +7,7 @@ its end, by its process group, should it still be there.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -349,11 +350,12 @@ CRON_ENV = ("PATH=/usr/bin:/bin", "SHELL=/bin/sh", "LOGNAME=gprwarn")
 STATUS_ARGS = ("--perfdata", "--max-age", "2d")
 
 
-def _cron_line(document: Path) -> str:
+def _cron_line(document: Path, runs: str = " status ") -> str:
+    """The first ``*/15`` line of the document's cron section whose command holds ``runs``."""
     text = document.read_text()
     section = text[text.index("unning it from cron") :]
-    lines = [line for line in section.splitlines() if line.startswith("*/15 ")]
-    assert lines, f"{document.name}: no */15 cron line in its cron section"
+    lines = [line for line in section.splitlines() if line.startswith("*/15 ") and runs in line]
+    assert lines, f"{document.name}: no */15 cron line running {runs!r} in its cron section"
     return lines[0]
 
 
@@ -407,6 +409,61 @@ def test_the_readme_cron_line_works_under_cron_s_environment(tmp_path):
     again = cron()  # nothing new: no output, so cron sends no mail
     assert (again.returncode, again.stdout, again.stderr) == (0, "", "")
     assert (state / "status.txt").read_text() == text
+
+
+#: node_exporter's textfile directory in the README's Prometheus line (Debian's default).
+TEXTFILE_DIR = "/var/lib/prometheus/node-exporter"
+
+
+def test_the_readme_textfile_cron_line_works_under_cron_s_environment(tmp_path):
+    from prometheus_client.parser import text_string_to_metric_families
+
+    line = _cron_line(ROOT / "README.md", " export-metrics ")
+    assert _cron_line(ROOT / "docs" / "MONITORING.md", " export-metrics ") == line
+    command = re.split(r"\s+", line, maxsplit=5)[5]
+    assert "%" not in command and not re.search(r">\s*\S*\.prom\b", command)
+    exe = tmp_path / "venv" / "bin" / "gprwarn"
+    exe.parent.mkdir(parents=True)
+    exe.write_text(f'#!/bin/sh\nPYTHONPATH={ROOT} exec {sys.executable} -m gprwarn "$@"\n')
+    exe.chmod(0o755)
+    state, incoming = tmp_path / "var" / "lib" / "gprwarn", tmp_path / "incoming"
+    textfile = tmp_path / "node-exporter"  # node_exporter's package creates it
+    textfile.mkdir()
+    write_survey(site_survey(site_id="cron", convergence=[0.0] * 3), incoming / "a.nc")
+    paths = {**CRON_PATHS, "textfile": TEXTFILE_DIR}
+    for original, mine in zip(paths.values(), (exe, state, incoming, textfile), strict=True):
+        assert original in command
+        command = command.replace(original, str(mine))
+    home = tmp_path / "home"
+    home.mkdir()
+
+    def cron() -> subprocess.CompletedProcess:
+        return subprocess.run(
+            ["/usr/bin/env", "-i", *CRON_ENV, f"HOME={home}", "/bin/sh", "-c", command],
+            capture_output=True,
+            text=True,
+            timeout=180,
+            cwd=home,
+        )
+
+    first = cron()
+    assert first.returncode == 0, first.stderr
+    assert "1 file: 1 stored (3 new epochs)" in first.stdout
+    assert [p.name for p in textfile.iterdir()] == ["gprwarn.prom"]  # no temporary file
+    text = (textfile / "gprwarn.prom").read_text()
+    status = subprocess.run(
+        [str(exe), "status", "--db", str(state / "gprwarn.sqlite"), "--json", "--max-age", "2d"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    (row,) = json.loads(status.stdout)
+    families = {f.name: f for f in text_string_to_metric_families(text)}
+    (level,) = families["gprwarn_level"].samples
+    assert level.labels == {"site": "cron"}
+    assert level.value == ("OK", "WARNING", "CRITICAL", "UNKNOWN").index(row["level"])
+    again = cron()  # nothing new: no output, so cron sends no mail
+    assert (again.returncode, again.stdout, again.stderr) == (0, "", "")
 
 
 def test_a_file_named_explicitly_is_taken_whatever_its_name(tmp_path):
