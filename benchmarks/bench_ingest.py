@@ -6,7 +6,9 @@ and gives the ratio:
 
 - ``status``: ``gprwarn status`` on a store of 100 sites x 100 epochs, wall
   time with start-up, against the bare interpreter start-up (``python -c pass``)
-  and against ``gprwarn --version`` (click + the lazy group).
+  and against ``gprwarn --version`` (click + the lazy group); ``status
+  --openmetrics`` and ``export-metrics`` (the same rows as Prometheus text,
+  the latter written atomically with fsync) against plain ``status``.
 - one epoch: ``ingest_file`` of a one-epoch, 42-block region file into an
   existing site, in-process (start-up excluded), against the same epoch with
   dense ripser on the full distance matrix in place of our barcodes (the naive
@@ -129,6 +131,11 @@ def main() -> None:
             ("status, 100 sites x 100 epochs (wall, s)", status, "python -c pass", bare, "< 0.5")
         )
         rows.append(("status (wall, s)", status, "gprwarn --version", version, "< 0.5"))
+        metrics = _wall([*gprwarn, "status", "--openmetrics", "--db", str(db)], args.repeat)
+        rows.append(("status --openmetrics (wall, s)", metrics, "gprwarn status", status, "< 0.5"))
+        prom = root / "gprwarn.prom"
+        export = _wall([*gprwarn, "export-metrics", "--db", str(db), str(prom)], args.repeat)
+        rows.append(("export-metrics (wall, s)", export, "gprwarn status", status, "< 0.5"))
 
         # ---- one epoch into an existing site, in-process
         # What `gprwarn ingest` gives a new site: the rules and the shipped model.
