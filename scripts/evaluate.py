@@ -69,16 +69,36 @@ def candidate_text(result: object, model: object, candidate: object, path: Path)
         ]
 
     table = markdown_table(
-        ["two keys with", "imminent CRITICAL %", "damaged CRITICAL %", "quiet alarmed %",
+        ["method", "imminent CRITICAL %", "damaged CRITICAL %", "quiet alarmed %",
          "lead, first alarm", "lead, first CRITICAL"],
-        [row("the shipped model (topology inputs)", base),
-         row("the candidate (topology and movement inputs)", cand)],
+        [row("model alone, shipped (topology inputs)", s["model"]),
+         row("model alone, candidate (topology and movement inputs)", s[f"model_{CANDIDATE}"]),
+         row("two keys with the shipped model", base),
+         row("two keys with the candidate", cand)],
     )  # fmt: skip
-    better = (
-        cand.imminent_critical >= base.imminent_critical
-        and cand.damaged_critical <= base.damaged_critical
-        and cand.mean_lead("critical") >= base.mean_lead("critical")
-    )
+    counts = [
+        (cand.imminent_critical, base.imminent_critical),
+        (base.damaged_critical, cand.damaged_critical),  # fewer is better
+        (cand.mean_lead("critical"), base.mean_lead("critical")),
+    ]
+    if all(a == b for a, b in counts):
+        said = (
+            "The two keys give the same on every count with either model: the movement "
+            "inputs change what the model alone says, not what the two keys say (the "
+            "rules already give CRITICAL where either model does). CRITICAL stays with "
+            "the topology key, as the two-key design asks unless a combination is shown better."
+        )
+    elif all(a >= b for a, b in counts):
+        said = (
+            "The candidate is at least as good on every count and better on one: a "
+            "combination shown better."
+        )
+    else:
+        said = (
+            "The candidate is not better on every count (a trade, not a gain), so CRITICAL "
+            "stays with the topology key, as the two-key design asks unless a combination "
+            "is shown better."
+        )
     return [
         "## Model inputs: topology alone, or with the movement channel",
         "",
@@ -92,14 +112,7 @@ def candidate_text(result: object, model: object, candidate: object, path: Path)
         "",
         table,
         "",
-        "The candidate is "
-        + (
-            "at least as good on every count: a combination shown better."
-            if better
-            else "not better on every count (a trade, not a gain), so CRITICAL stays with "
-            "the topology key, as the two-key design asks unless a combination is shown "
-            "better."
-        ),
+        said,
         "",
     ]
 
