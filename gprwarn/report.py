@@ -531,10 +531,6 @@ def _summary_html(
     )
 
 
-def _metres(value: float | None) -> str:
-    return "" if value is None else f"{value:.3f} m"
-
-
 def _epoch_table_html(rows: Sequence[Mapping[str, Any]], reference_time: str) -> str:
     """One line per epoch: time, event, level, drop, H1 count, diagram distance, undetected blocks.
 
