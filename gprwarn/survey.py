@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from gprwarn import __version__
 from gprwarn.exceptions import SurveyError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 #: Global attributes giving the opening's geometry, in metres.
 OPENING_ATTRS = ("tunnel_center_x", "tunnel_center_y", "tunnel_width", "tunnel_height")
@@ -37,6 +38,27 @@ _TIME_UNITS = (
     ("nanoseconds", 1),
 )
 _UNIX_EPOCH = "1970-01-01T00:00:00Z"
+
+#: CF attributes of the ground-truth variables ``synth`` writes and training reads.
+TRUTH_ATTRS: dict[str, dict[str, Any]] = {
+    "truth_crown_displacement": {
+        "long_name": "ground truth: displacement of the crown (simulated)",
+        "units": "m",
+    },
+    "truth_max_displacement": {
+        "long_name": "ground truth: largest displacement of any block (simulated)",
+        "units": "m",
+    },
+    "truth_broken_fraction": {
+        "long_name": "ground truth: fraction of bonds broken (simulated)",
+        "units": "1",
+    },
+    "truth_state": {
+        "long_name": "ground truth: damage state",
+        "flag_values": np.array([0, 1, 2], dtype=np.int32),
+        "flag_meanings": "stable damaged collapse_imminent",
+    },
+}
 
 #: What a site id must not hold: monitoring-plugin output splits on ``|``
 #: (performance data) and ``=`` (label=value), and is read line by line.
@@ -262,6 +284,15 @@ def _median_spacing(survey: Survey) -> float | None:
     return float(np.median(np.concatenate(nearest)))
 
 
+def site_id_problem(site_id: object) -> str | None:
+    """Why ``site_id`` cannot name a site, or None when it can."""
+    if not isinstance(site_id, str) or not site_id.strip():
+        return "global attribute must be a non-empty string"
+    if _FORBIDDEN_IN_SITE_ID.search(site_id.strip()):
+        return f"must not contain {_FORBIDDEN_SITE_ID_TEXT}, got {site_id!r}"
+    return None
+
+
 def read_survey(path: str | os.PathLike[str]) -> Survey:
     """Read and validate a survey file.
 
@@ -282,6 +313,8 @@ def read_survey(path: str | os.PathLike[str]) -> Survey:
         raise SurveyError([Violation(name, "(file)", "file does not exist")]) from None
     except Exception as exc:  # netCDF4/HDF5 raise OSError, ValueError, RuntimeError...
         rule = f"not a readable netCDF file (truncated or corrupt?): {exc}"
+        if name.lower().endswith(".csv"):
+            rule = "a CSV file, not a survey: convert block picks first (gprwarn convert)"
         raise SurveyError([Violation(name, "(file)", rule)]) from None
     return _survey_from_dataset(ds, name)
 
@@ -295,10 +328,8 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
     site_id = ds.attrs.get("site_id")
     if site_id is None:
         breach("site_id", "global attribute is required")
-    elif not isinstance(site_id, str) or not site_id.strip():
-        breach("site_id", "global attribute must be a non-empty string")
-    elif _FORBIDDEN_IN_SITE_ID.search(site_id.strip()):
-        breach("site_id", f"must not contain {_FORBIDDEN_SITE_ID_TEXT}, got {site_id!r}")
+    elif (problem := site_id_problem(site_id)) is not None:
+        breach("site_id", problem)
 
     for dim in ("time", "block"):
         if dim not in ds.dims:
@@ -437,30 +468,46 @@ def _read_coordinate(ds: Any, axis: str, breach: Any, required: bool) -> Any:
             breach(axis, "variable is required")
         return None
     var = ds[axis]
-    if var.dims != ("time", "block"):
-        breach(axis, f"must have dims ('time', 'block'), has {var.dims}")
+    values = _epoch_major(var, axis, breach)
+    if values is None:
         return None
-    if np.asarray(var.values).dtype.kind != "f":
+    if values.dtype.kind != "f":
         breach(axis, f"must be a float variable, is {var.dtype}")
         return None
     units = var.attrs.get("units")
     if units != "m":
         breach(axis, f"units must be 'm', got {units!r}")
         return None
-    return np.asarray(var.values, dtype=np.float64)
+    return np.asarray(values, dtype=np.float64)
+
+
+def _epoch_major(var: Any, name: str, breach: Any) -> npt.NDArray[Any] | None:
+    """A per-block, per-epoch variable as an (epochs, blocks) array, in either layout.
+
+    Files written since format version 2 are block-major, ``(block, time)``,
+    the CF orthogonal time-series layout; version 1 files are ``(time,
+    block)``. Both read to the same array, so an old file's epochs keep their
+    digests.
+    """
+    if var.dims == ("time", "block"):
+        return np.asarray(var.values)
+    if var.dims == ("block", "time"):
+        return np.asarray(var.values).T
+    breach(name, f"must have dims ('block', 'time') or ('time', 'block'), has {var.dims}")
+    return None
 
 
 def _read_sigma(ds: Any, breach: Any) -> npt.NDArray[np.float64] | None:
     if "sigma" not in ds.variables:
         return None
     var = ds["sigma"]
-    if var.dims != ("time", "block"):
-        breach("sigma", f"must have dims ('time', 'block'), has {var.dims}")
+    raw = _epoch_major(var, "sigma", breach)
+    if raw is None:
         return None
     if var.attrs.get("units") != "m":
         breach("sigma", f"units must be 'm', got {var.attrs.get('units')!r}")
         return None
-    values = np.asarray(var.values, dtype=np.float64)
+    values = np.asarray(raw, dtype=np.float64)
     # 0 is refused as position_sigma is: a measured position is never exact.
     if (values[np.isfinite(values)] <= 0).any() or np.isinf(values).any():
         breach("sigma", "uncertainties must be finite and positive (NaN for unknown)")
@@ -509,74 +556,82 @@ def _read_events(ds: Any, breach: Any) -> npt.NDArray[np.int64] | None:
 def write_survey(survey: Survey, path: str | os.PathLike[str], *, classic: bool = False) -> Path:
     """Write a survey file atomically (a temporary file renamed into place).
 
-    Times are written as integers in the coarsest of seconds, milliseconds,
-    microseconds or nanoseconds since 1970-01-01 that represents every epoch
-    exactly, so a write/read round trip returns the same instants.
+    The layout is CF-1.8's orthogonal multidimensional time series
+    (``featureType = "timeSeries"``): each block is an instance
+    (``block_id`` its ``timeseries_id``) surveyed at every epoch, so every
+    per-block variable is ``(block, time)``. Times are integers in the
+    coarsest of seconds, milliseconds, microseconds or nanoseconds that
+    represents every epoch exactly, so a write/read round trip returns the
+    same instants: int32 counted from midnight (UTC) of the earliest epoch
+    when they fit, else int64 since 1970 (``docs/SURVEY_FORMAT.md``).
 
     Parameters
     ----------
     classic
-        Write netCDF-3 classic (no int64: block ids must fit in int32) instead
-        of netCDF-4.
+        Write netCDF-3 classic (no int64: block ids and times must fit in
+        int32) instead of netCDF-4.
     """
     import xarray as xr
 
     path = Path(path)
-    ns = survey.times.astype("datetime64[ns]").astype(np.int64)
-    unit, factor = next((u, f) for u, f in _TIME_UNITS if np.all(ns % f == 0))
-    if classic and np.abs(ns // factor).max(initial=0) > np.iinfo(np.int32).max:
+    time_values, time_units = _encode_times(survey.times)
+    if classic and time_values.dtype != np.int32:
         raise ValueError(
             "epoch times do not fit netCDF classic's int32 exactly; write netCDF-4 instead"
         )
-    time_dtype = np.int32 if classic else np.int64
-    block_ids = survey.block_ids.astype(np.int32 if classic else np.int64)
-    if classic and not np.array_equal(block_ids, survey.block_ids):
+    block_ids = _narrowest_int(survey.block_ids)
+    if classic and block_ids.dtype != np.int32:
         raise ValueError("block ids do not fit in int32, which netCDF classic requires")
 
-    dims = ("time", "block")
+    dims = ("block", "time")
     data_vars: dict[str, Any] = {}
     for index, axis in enumerate("xyz"[: survey.dims]):
         data_vars[axis] = (
             dims,
-            survey.positions[:, :, index],
-            {"units": "m", "long_name": f"measured block centroid {axis}"},
+            survey.positions[:, :, index].T,
+            {"units": "m", "long_name": f"measured block centroid {axis} (site-local frame)"},
         )
     if survey.sigma is not None:
         sigma_attrs = {"units": "m", "long_name": "standard uncertainty of position"}
-        data_vars["sigma"] = (dims, survey.sigma, sigma_attrs)
-    if survey.events is not None:
-        data_vars["event"] = (
-            ("time",),
-            survey.events.astype(np.int32),
-            {"long_name": "blast or event index preceding the epoch"},
-        )
+        data_vars["sigma"] = (dims, survey.sigma.T, sigma_attrs)
     for name, values in survey.truth.items():
         if not name.startswith("truth_"):
             raise ValueError(f"ground-truth variable {name!r} must start with 'truth_'")
         values = np.asarray(values)
+        if values.dtype.kind in "iu":
+            values = _narrowest_int(values.astype(np.int64))
         extra = tuple(f"{name}_dim{i}" for i in range(1, values.ndim))
-        data_vars[name] = (("time", *extra), values)
+        truth_attrs = dict(TRUTH_ATTRS.get(name, {"long_name": f"ground truth: {name[6:]}"}))
+        if "flag_values" in truth_attrs:  # CF: of the variable's own type
+            truth_attrs["flag_values"] = truth_attrs["flag_values"].astype(values.dtype)
+        data_vars[name] = (("time", *extra), values, truth_attrs)
     coords = {
         "time": (
             ("time",),
-            (ns // factor).astype(time_dtype),
+            time_values,
             {
-                "units": f"{unit} since {_UNIX_EPOCH}",
+                "units": time_units,
                 "calendar": "standard",
                 "standard_name": "time",
                 "long_name": "survey epoch",
+                "axis": "T",
             },
         ),
         "block_id": (
             ("block",),
             block_ids,
-            {"cf_role": "trajectory_id", "long_name": "rock block identity"},
+            {"cf_role": "timeseries_id", "long_name": "rock block identity"},
         ),
     }
+    written_by = f"written by gprwarn {__version__} (gprwarn.survey.write_survey)"
+    earlier = survey.attrs.get("history")
     attrs: dict[str, Any] = {
+        "title": f"GPR block survey of site {survey.site_id}",
         **survey.attrs,
+        # Newest first, as NCO and CDO add their lines.
+        "history": f"{written_by}\n{earlier}" if earlier else written_by,
         "Conventions": "CF-1.8",
-        "featureType": "trajectory",
+        "featureType": "timeSeries",
         "gprwarn_format_version": FORMAT_VERSION,
         "site_id": survey.site_id,
     }
@@ -585,9 +640,16 @@ def write_survey(survey: Survey, path: str | os.PathLike[str], *, classic: bool 
     if survey.opening is not None:
         o = survey.opening
         attrs.update(zip(OPENING_ATTRS, (o.center_x, o.center_y, o.width, o.height), strict=True))
+    if survey.events is not None:
+        # An auxiliary coordinate: it labels the epochs, as block_id labels the blocks.
+        coords["event"] = (
+            ("time",),
+            survey.events.astype(np.int32),
+            {"long_name": "blast or event index preceding the epoch (0: reference state)"},
+        )
     ds = xr.Dataset(data_vars, coords=coords, attrs=attrs)
     encoding: dict[str, dict[str, Any]] = {
-        "time": {"dtype": time_dtype, "_FillValue": None},
+        "time": {"dtype": time_values.dtype, "_FillValue": None},
         "block_id": {"_FillValue": None},
     }
 
@@ -610,3 +672,33 @@ def write_survey(survey: Survey, path: str | os.PathLike[str], *, classic: bool 
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _encode_times(times: npt.NDArray[np.datetime64]) -> tuple[npt.NDArray[np.integer], str]:
+    """Epoch instants as exact integers and their CF units.
+
+    CF-1.8 has no 64-bit integers, and xarray decodes floating-point times
+    only to about 0.1 microseconds, so times are int32 counts of the coarsest
+    exact unit from midnight (UTC) of the earliest epoch: any span of up to
+    68 years in whole seconds. What int32 cannot hold (finer instants over a
+    longer span) is written int64 since 1970, exact still but not CF-1.8.
+    """
+    ns = times.astype("datetime64[ns]").astype(np.int64)
+    unit, factor = next((u, f) for u, f in _TIME_UNITS if np.all(ns % f == 0))
+    if ns.size:
+        midnight = np.datetime64(int(ns.min()), "ns").astype("datetime64[D]")
+        start = int(midnight.astype("datetime64[ns]").astype(np.int64))
+        # Python integers: a span of centuries in nanoseconds overflows int64.
+        offsets = [(int(t) - start) // factor for t in ns]
+        low, high = np.iinfo(np.int32).min, np.iinfo(np.int32).max
+        if all(low <= v <= high for v in offsets):
+            return np.array(offsets, dtype=np.int32), f"{unit} since {midnight}T00:00:00Z"
+    return ns // factor, f"{unit} since {_UNIX_EPOCH}"
+
+
+def _narrowest_int(values: npt.NDArray[np.int64]) -> npt.NDArray[np.integer]:
+    """int32 when every value fits (CF-1.8 has no int64), else int64."""
+    int32 = np.iinfo(np.int32)
+    if values.size == 0 or (int32.min <= values.min() and values.max() <= int32.max):
+        return values.astype(np.int32)
+    return values.astype(np.int64)

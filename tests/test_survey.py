@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from gprwarn.cli import main
 from gprwarn.survey import Opening, Survey, SurveyError, read_survey, validate_survey, write_survey
+from tests.cf_check import cf_findings, undocumented
 
 DATA = Path(__file__).parent / "data"
 GOOD = sorted((DATA / "good").glob("*.nc"))
@@ -25,7 +26,7 @@ EXPECTED_BREACH = {
     "missing_block_id.nc": ("block_id", "is required"),
     "missing_x.nc": ("x", "is required"),
     "missing_y.nc": ("y", "is required"),
-    "wrong_dims_x.nc": ("x", "must have dims ('time', 'block')"),
+    "wrong_dims_x.nc": ("x", "must have dims ('block', 'time') or ('time', 'block')"),
     "wrong_units_x.nc": ("x", "units must be 'm'"),
     "duplicate_block_id.nc": ("block_id", "unique"),
     "float_block_id.nc": ("block_id", "integer"),
@@ -179,12 +180,51 @@ def test_written_file_respects_umask(tmp_path):
 def test_classic_refuses_what_it_cannot_hold(tmp_path):
     with pytest.raises(ValueError, match="int32"):
         write_survey(_survey(block_ids=np.array([1, 2, 2**40])), tmp_path / "c.nc", classic=True)
-    sub_second = _survey(
-        times=np.array(["2026-03-01T00:00:00.5", "2026-03-02"], dtype="datetime64[ns]")
+    # Microseconds from midnight pass int32's 2**31 after 35 min 47.48 s.
+    fine = _survey(
+        times=np.array(["2026-03-01T00:00:00.000001", "2026-03-01T00:36"], dtype="datetime64[ns]")
     )
     with pytest.raises(ValueError, match="int32"):
-        write_survey(sub_second, tmp_path / "c.nc", classic=True)
+        write_survey(fine, tmp_path / "c.nc", classic=True)
     assert not (tmp_path / "c.nc").exists()
+
+
+def test_times_are_int32_from_the_first_epochs_midnight(tmp_path):
+    """CF-1.8 has no int64: a time that int32 holds is written int32, exactly."""
+    import netCDF4
+
+    cases = {
+        # epochs -> (units, stored values), worked out by hand
+        ("2026-03-01T10:00:00.5", "2026-03-02"): (
+            "milliseconds since 2026-03-01",
+            [36000500, 86400000],
+        ),
+        ("2040-06-01T00:00:01", "2100-01-01"): ("seconds since 2040-06-01", [1, 1880323200]),
+        ("1969-12-31T23:59:59", "1970-01-01"): ("seconds since 1969-12-31", [86399, 86400]),
+    }
+    for epochs, (units, values) in cases.items():
+        survey = _survey(times=np.array(epochs, dtype="datetime64[ns]"))
+        for classic in (False, True):
+            path = write_survey(survey, tmp_path / "t.nc", classic=classic)
+            with netCDF4.Dataset(path) as nc:
+                assert nc["time"].dtype == np.int32
+                assert nc["time"].units == f"{units}T00:00:00Z"
+                np.testing.assert_array_equal(nc["time"][:], values)
+            np.testing.assert_array_equal(read_survey(path).times, survey.times)
+
+
+def test_what_int32_cannot_hold_is_int64_since_1970(tmp_path):
+    import netCDF4
+
+    fine = _survey(
+        times=np.array(["2026-03-01T00:00:00.000001", "2026-03-01T00:36"], dtype="datetime64[ns]")
+    )
+    path = write_survey(fine, tmp_path / "t.nc")
+    with netCDF4.Dataset(path) as nc:
+        assert nc["time"].dtype == np.int64
+        assert nc["time"].units == "microseconds since 1970-01-01T00:00:00Z"
+        assert int(nc["time"][0]) == 1772323200_000001
+    np.testing.assert_array_equal(read_survey(path).times, fine.times)
 
 
 def test_survey_checks_its_shapes():
@@ -401,5 +441,72 @@ def test_validate_warns_on_millimetres_labelled_metres(tmp_path):
 
 def test_the_format_doc_says_sigma_needs_units():
     doc = (Path(__file__).parent.parent / "docs" / "SURVEY_FORMAT.md").read_text()
-    (row,) = [line for line in doc.splitlines() if line.startswith("| `sigma(time, block)`")]
+    (row,) = [line for line in doc.splitlines() if line.startswith("| `sigma(block, time)`")]
     assert 'units = "m"' in row
+
+
+# ---------------------------------------------------------------- format version 1
+
+
+V1 = DATA / "v1"
+
+
+@pytest.mark.parametrize("name", ["ring.nc", "classic.nc", "three_d.nc"])
+def test_version_1_files_read_as_they_did(name):
+    """Files of the (time, block) layout, int64 times since 1970, still read, to the same epochs.
+
+    ``tests/data/v1`` keeps the files the version-1 writer made from the same
+    surveys as ``tests/data/good``; the digests that make re-ingest
+    idempotent must not see the layout.
+    """
+    old, new = read_survey(V1 / name), read_survey(DATA / "good" / name)
+    assert old.site_id == new.site_id
+    np.testing.assert_array_equal(old.times, new.times)
+    np.testing.assert_array_equal(old.block_ids, new.block_ids)
+    np.testing.assert_array_equal(old.positions, new.positions)
+    assert [old.epoch_digest(i) for i in range(old.n_epochs)] == [
+        new.epoch_digest(i) for i in range(new.n_epochs)
+    ]
+    assert set(old.truth) == set(new.truth)
+    for key, values in old.truth.items():
+        np.testing.assert_array_equal(new.truth[key], values)
+
+
+# ---------------------------------------------------------------- CF conventions
+
+
+@pytest.mark.parametrize("classic", [False, True])
+def test_written_files_are_cf_1_8(tmp_path, classic):
+    """compliance-checker --test=cf:1.8: no high finding, only the documented medium ones."""
+    survey = _plain(
+        sigma=np.full((2, 6), 0.03),
+        opening=Opening(0.0, 0.0, 20.59, 17.49),
+        truth={
+            "truth_crown_displacement": np.array([0.0, 0.1]),
+            "truth_max_displacement": np.array([0.0, 0.2]),
+            "truth_broken_fraction": np.array([0.0, 0.01]),
+            "truth_state": np.array([0, 1]),
+        },
+    )
+    path = write_survey(survey, tmp_path / "s.nc", classic=classic)
+    findings = cf_findings(path)
+    assert undocumented(findings) == []
+    # The documented finding is real, not a pattern that matches nothing.
+    assert len(findings["medium"]) == 3, findings
+
+
+def test_three_d_files_are_cf_1_8(tmp_path):
+    flat = _plain()
+    with_z = np.concatenate([flat.positions, np.ones((*flat.positions.shape[:2], 1))], axis=-1)
+    survey = Survey(flat.site_id, flat.times, flat.block_ids, with_z)
+    path = write_survey(survey, tmp_path / "z.nc")
+    assert cf_findings(path) == {"high": [], "medium": [], "low": []}
+
+
+def test_what_cf_1_8_cannot_hold_is_found(tmp_path):
+    """64-bit block ids and times stay exact, and the checker says so: the check is live."""
+    wide = _plain(block_ids=np.array([0, 1, 2, 3, 4, 2**40]))
+    path = write_survey(wide, tmp_path / "wide.nc")
+    assert cf_findings(path)["high"] == [
+        "§2.2 Data Types: The variable block_id failed because the datatype is int64"
+    ]

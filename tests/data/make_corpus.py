@@ -4,7 +4,10 @@ Run from anywhere: ``python tests/data/make_corpus.py``. The files are
 committed; this script is how they were made, so a reader can see exactly what
 each broken file breaks.
 
-Good files are written with gprwarn's own writer. Broken files are written
+Good files are written with gprwarn's own writer. ``tests/data/v1`` holds
+the same good files as the format-version-1 writer made them (``x(time,
+block)``, int64 times since 1970); they are not regenerated: they are the old
+files that must still read to the same epochs. Broken files are written
 with netCDF4 directly, so that each breaks exactly one rule of the contract
 (see ``BROKEN`` below and ``tests/test_survey.py``, which names the rule each
 must be rejected for).
@@ -93,7 +96,7 @@ def _raw(
             dims = x_dims if name == "x" else ("time", "block")
             v = nc.createVariable(name, "f8", dims)
             v.units = x_units if name == "x" else "m"
-            v[:] = values.T if dims != ("time", "block") else values
+            v[:] = {("time", "block"): values, ("block", "time"): values.T}.get(dims, values[0])
 
 
 def _truncated(path: Path) -> None:
@@ -110,7 +113,7 @@ BROKEN = {
     "missing_block_id.nc": lambda p: _raw(p, omit=("block_id",)),
     "missing_x.nc": lambda p: _raw(p, omit=("x",)),
     "missing_y.nc": lambda p: _raw(p, omit=("y",)),
-    "wrong_dims_x.nc": lambda p: _raw(p, x_dims=("block", "time")),
+    "wrong_dims_x.nc": lambda p: _raw(p, x_dims=("block",)),
     "wrong_units_x.nc": lambda p: _raw(p, x_units="ft"),
     "duplicate_block_id.nc": lambda p: _raw(p, block_id=(1, 2, 2, 4)),
     "float_block_id.nc": lambda p: _raw(p, block_id=(1.0, 2.0, 3.0, 4.0), block_id_type="f8"),
