@@ -51,6 +51,18 @@ class SurveyError(ValueError):
         super().__init__("; ".join(str(v) for v in self.violations))
 
 
+class PicksError(ValueError):
+    """Block picks in CSV break the picks contract; ``problems`` lists every bad cell.
+
+    Each problem (:class:`gprwarn.picks.PickProblem`) reads
+    ``file:line: column: rule``.
+    """
+
+    def __init__(self, problems: Iterable[Any]):
+        self.problems: list[Any] = list(problems)
+        super().__init__("; ".join(str(p) for p in self.problems))
+
+
 class StoreError(RuntimeError):
     """The store cannot be opened or used (wrong schema version, unwritable path...)."""
 

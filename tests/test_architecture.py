@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     "gprwarn.feature_names": 0,
     "gprwarn.plainfile": 0,
     "gprwarn.survey": 0,
+    "gprwarn.picks": 0,
     "gprwarn.topology": 0,
     "gprwarn.lssvm": 0,
     # 1: the warning core and the store interface (stdlib only)

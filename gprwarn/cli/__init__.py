@@ -17,6 +17,7 @@ from gprwarn import __version__
 #: command name -> "module:attribute" of its click command
 COMMANDS: dict[str, str] = {
     "validate": "gprwarn.cli.validate:validate",
+    "convert": "gprwarn.cli.convert:convert",
     "features": "gprwarn.cli.features:features",
     "ingest": "gprwarn.cli.ingest:ingest",
     "status": "gprwarn.cli.status:status",

@@ -19,13 +19,14 @@ import click
 def describe(exc: BaseException) -> str:
     """What went wrong, in one line, for a person."""
     from gprwarn.exceptions import (
+        PicksError,
         PlainFileError,
         ReportError,
         StoreError,
         SurveyError,
     )
 
-    if isinstance(exc, StoreError | ReportError | PlainFileError | SurveyError):
+    if isinstance(exc, StoreError | ReportError | PlainFileError | SurveyError | PicksError):
         text = str(exc)
     elif isinstance(exc, OSError):
         where = f"{exc.filename}: " if exc.filename is not None else ""
