@@ -136,7 +136,10 @@ def main(argv: list[str] | None = None) -> int:
         "--score", choices=("forward", "loo"), default="forward", help="FeatureForecaster score"
     )
     parser.add_argument(
-        "--selection", choices=("one_se", "min"), default="one_se", help="FeatureForecaster rule"
+        "--selection",
+        choices=("paired", "one_se", "min"),
+        default="paired",
+        help="FeatureForecaster rule",
     )
     parser.add_argument(
         "--no-naive", action="store_true", help="LS-SVM candidates only (no persistence/drift)"

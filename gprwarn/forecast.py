@@ -18,8 +18,14 @@ far from its data returns its bias, which here is the mean change, that is, a
 drift, not a jump back to the training mean.
 
 Candidates, per feature: persistence (change 0) and drift (the mean change),
-which need no fit, and the LS-SVM with the RBF and with the linear kernel,
-each with and without the current level as an input, each with its
+which need no fit; a damped trend, whose forecast changes shrink
+geometrically, ``phi b, phi^2 b, ...`` (Holt's damped trend with the level
+fixed to the last observation: the trend ``b`` takes in each observed change
+with weight ``beta``; ``(phi, beta)`` on a small grid, chosen by the sum of
+squared one-step errors, which for a causal filter are forecasts already), so
+that a slowing trend is not carried on at full speed; and the LS-SVM with
+the RBF and with the linear kernel, each with and without the current level
+as an input, each with its
 ``(gamma, sigma)`` chosen on a grid by closed-form leave-one-out.
 
 The candidates are scored as forecasts (``score="forward"``, the default):
@@ -33,10 +39,13 @@ twelve simulated 20-blast sequences (not the reported samples;
 ``benchmarks/forecast_selection.py``), choosing by leave-one-out gave the
 study protocol's 5-step forecasts 2.7 times the last value's mean relative
 error; the forward score over the last 5 origins with the one-standard-error
-rule gave 1.09 times, and less than the last value on smooth trends. The
-default ``selection="one_se"`` keeps the simplest candidate whose mean
-squared error is within one standard error of the smallest, ``"min"`` the
-smallest. Persistence and drift are offered so that the forecaster never
+rule gave 1.09 times, and less than the last value on smooth trends.
+``selection="one_se"`` keeps the simplest candidate whose mean squared error
+is within one standard error of the smallest, ``"min"`` the smallest; the
+default ``"paired"`` takes the one-standard-error choice and keeps it only
+if its relative gain over persistence, origin by origin, is more than two
+standard errors above zero (``docs/LSSVM.md`` section 4 has the figures that
+chose it). Persistence and drift are offered so that the forecaster never
 keeps a model that its own score finds worse than a naive one. With fewer
 than two forward origins (fewer than ``lags + 6`` epochs) the leave-one-out
 score is used.
@@ -87,6 +96,69 @@ def _inputs(levels: FloatArray, lags: int, use_level: bool) -> FloatArray:
     return np.column_stack(rows)
 
 
+#: Damping factors ``phi`` and trend weights ``beta`` the damped-trend candidate searches.
+DAMPINGS: tuple[float, ...] = (0.3, 0.5, 0.7, 0.8, 0.9, 0.95)
+TREND_WEIGHTS: tuple[float, ...] = (0.25, 0.5, 1.0)
+
+
+def _damped_grid(
+    dampings: npt.ArrayLike, trend_weights: npt.ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Every ``(phi, beta)`` pair of the damped-trend search, as two flat arrays."""
+    phi, beta = np.meshgrid(np.asarray(dampings, float), np.asarray(trend_weights, float))
+    return phi.ravel(), beta.ravel()
+
+
+def _damped_filter(
+    changes: FloatArray, phi: FloatArray, beta: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """One-step errors and final trends of the damped trend at every grid point.
+
+    The trend starts at the first change, ``b_0 = d_0``; the forecast of the
+    next change is ``phi b_{t-1}``, and the trend then takes in the observed
+    change, ``b_t = beta d_t + (1 - beta) phi b_{t-1}`` (Holt's damped trend
+    with the level fixed to the last observation). Returns ``errors`` of shape
+    ``(len(phi), len(changes) - 1)``, ``errors[:, t - 1] = d_t - phi b_{t-1}``,
+    and the trends ``b`` after the last change, shape ``(len(phi),)``.
+    """
+    trend = np.full(phi.shape, changes[0])
+    errors = np.empty((len(phi), len(changes) - 1))
+    for t in range(1, len(changes)):
+        predicted = phi * trend
+        errors[:, t - 1] = changes[t] - predicted
+        trend = beta * changes[t] + (1 - beta) * predicted
+    return errors, trend
+
+
+def _damped_choice(errors: FloatArray) -> int:
+    """Grid point with the smallest sum of squared one-step errors (the first on ties)."""
+    return int(np.argmin(np.sum(errors**2, axis=1)))
+
+
+def _damped_forward_errors(
+    changes: FloatArray, phi: FloatArray, beta: FloatArray, origins: Sequence[int]
+) -> FloatArray:
+    """One-step errors of the damped trend at the given change indices, chosen on the past.
+
+    At origin ``i`` the grid point is the one whose one-step errors on the
+    changes before ``i`` have the smallest sum of squares; its forecast of
+    change ``i`` is then scored. The filter is causal, so one pass gives every
+    origin's forecasts.
+    """
+    errors, _ = _damped_filter(changes, phi, beta)
+    out = np.empty(len(origins))
+    for k, i in enumerate(origins):
+        pick = _damped_choice(errors[:, : i - 1]) if i > 1 else 0
+        out[k] = errors[pick, i - 1]
+    return out
+
+
+def _damped_path(changes: FloatArray, phi: float, beta: float, steps: int) -> FloatArray:
+    """Cumulative forecast changes ``b (phi + ... + phi^h)``, h = 1 ... ``steps``."""
+    _, trend = _damped_filter(changes, np.array([phi]), np.array([beta]))
+    return trend[0] * np.cumsum(phi ** np.arange(1, steps + 1))
+
+
 def _forward_errors(
     levels: FloatArray,
     lags: int,
@@ -94,6 +166,8 @@ def _forward_errors(
     gammas: Sequence[float],
     sigmas: Sequence[float] | None,
     window: int,
+    dampings: npt.ArrayLike = DAMPINGS,
+    trend_weights: npt.ArrayLike = TREND_WEIGHTS,
 ) -> FloatArray:
     """One-step errors of a candidate refitted at each of the last ``window`` origins.
 
@@ -105,6 +179,9 @@ def _forward_errors(
     target = np.diff(levels)[lags:]
     X = _inputs(levels, lags, level == "level")[:-1]
     origins = range(max(3, len(target) - window), len(target))
+    if candidate == "damped":
+        grid = _damped_grid(dampings, trend_weights)
+        return _damped_forward_errors(np.diff(levels), *grid, [lags + r for r in origins])
     errors = np.empty(len(origins))
     for i, r in enumerate(origins):
         if candidate == "persistence":
@@ -118,14 +195,29 @@ def _forward_errors(
     return errors
 
 
-def _select(residuals: list[FloatArray], rule: str) -> int:
-    """Index of the chosen candidate, given each one's leave-one-out residuals.
+#: How many standard errors of the paired gain over persistence the ``"paired"`` rule asks for.
+PAIRED_MARGIN = 2.0
 
-    The one-standard-error rule: the first (simplest) candidate whose mean
-    squared residual is within one standard error of the smallest one. With a
-    dozen samples the winner's leave-one-out score is optimistic (it won a
+
+def _select(residuals: list[FloatArray], rule: str, baseline: int | None = None) -> int:
+    """Index of the chosen candidate, given each one's scoring errors.
+
+    The one-standard-error rule (``"one_se"``): the first (simplest) candidate
+    whose mean squared error is within one standard error of the smallest
+    one. With a dozen samples the winner's score is optimistic (it won a
     search over hundreds of grid points), and a single jump of the feature
     dominates every score; the rule then prefers the simpler explanation.
+
+    ``"paired"`` takes the one-standard-error choice and keeps it only if it
+    beats the ``baseline`` candidate (persistence) origin by origin. Every
+    candidate is scored at the same origins, so the comparison is paired: at
+    origin ``i`` the relative gain is ``1 - e_i^2 / p_i^2`` (``e`` the
+    choice's error, ``p`` the baseline's), and their mean must exceed
+    ``PAIRED_MARGIN`` standard errors of the gains. Relative, so that the
+    early origins of a slowing trend, where every error is larger, do not
+    outweigh the late ones; paired, so that two or three origins with one
+    lucky forecast do not make a trend. Without a baseline it is
+    ``"one_se"``.
     """
     scores = np.array([np.mean(r**2) for r in residuals])
     best = int(np.argmin(scores))
@@ -133,7 +225,16 @@ def _select(residuals: list[FloatArray], rule: str) -> int:
         return best
     squares = residuals[best] ** 2
     se = float(np.std(squares, ddof=1) / np.sqrt(len(squares))) if len(squares) > 1 else 0.0
-    return int(np.flatnonzero(scores <= scores[best] + se)[0])
+    pick = int(np.flatnonzero(scores <= scores[best] + se)[0])
+    if rule == "paired" and baseline is not None and pick != baseline:
+        base, mine = residuals[baseline] ** 2, residuals[pick] ** 2
+        if len(base) < 2 or np.any((base == 0) & (mine > 0)):
+            return baseline  # one origin, or an error where persistence was exact
+        gain = 1.0 - np.divide(mine, base, out=np.ones_like(mine), where=base > 0)
+        spread = float(np.std(gain, ddof=1) / np.sqrt(len(gain)))
+        if not gain.mean() > PAIRED_MARGIN * spread:
+            return baseline
+    return pick
 
 
 class FeatureForecaster(BaseEstimator):
@@ -154,8 +255,8 @@ class FeatureForecaster(BaseEstimator):
     coverage : float, default=0.9
         Nominal coverage of the prediction intervals, in (0, 1).
     naive : bool, default=True
-        Also offer the two parameter-free candidates: persistence (change 0)
-        and drift (the mean change).
+        Also offer the candidates that are not an LS-SVM: persistence (change
+        0), drift (the mean change) and, with ``damped``, the damped trend.
     score : {"forward", "loo"}, default="forward"
         How candidates are scored: one-step forecast errors from the last
         ``window`` origins of the history, each candidate refitted on the
@@ -163,10 +264,20 @@ class FeatureForecaster(BaseEstimator):
         residuals over the whole history ("loo", several times cheaper).
     window : int, default=5
         Number of origins of the forward score (the most recent ones), >= 2.
-    selection : {"one_se", "min"}, default="one_se"
+    selection : {"paired", "one_se", "min"}, default="paired"
         "one_se": the simplest candidate whose mean squared error is within
         one standard error of the smallest (complexity order: persistence,
-        drift, linear, linear+level, rbf, rbf+level). "min": the smallest.
+        drift, damped, linear, linear+level, rbf, rbf+level). "min": the
+        smallest. "paired": the "one_se" choice if its relative gains over
+        persistence at the scoring origins, ``1 - e^2 / p^2``, have a mean
+        above ``PAIRED_MARGIN`` (2) standard errors, persistence otherwise
+        (the "one_se" choice when ``naive`` is False).
+    damped : bool, default=True
+        Offer the damped-trend candidate (with ``naive``).
+    dampings : sequence of float, default=DAMPINGS
+        Damping factors ``phi`` it searches, each in (0, 1).
+    trend_weights : sequence of float, default=TREND_WEIGHTS
+        Weights ``beta`` of a new change in its trend, each in (0, 1].
 
     Attributes
     ----------
@@ -174,12 +285,15 @@ class FeatureForecaster(BaseEstimator):
     history_ : ndarray of shape (n_epochs, n_features)
         The training history (the default context of :meth:`predict`).
     models_ : list of LSSVMRegressorCV or None
-        The chosen LS-SVM of each feature; None for persistence or drift.
+        The chosen LS-SVM of each feature; None for persistence, drift or
+        damped.
     chosen_ : list of str
-        The chosen candidate: "persistence", "drift", "linear",
+        The chosen candidate: "persistence", "drift", "damped", "linear",
         "linear+level", "rbf" or "rbf+level".
     drift_ : ndarray of shape (n_features,)
         The constant change of a drift candidate (0.0 otherwise).
+    damping_, trend_weight_ : ndarray of shape (n_features,)
+        ``phi`` and ``beta`` of a damped candidate (0.0 otherwise).
     use_level_ : ndarray of bool, shape (n_features,)
         Whether it takes the level as an input.
     rmse_ : ndarray of shape (n_features,)
@@ -198,7 +312,10 @@ class FeatureForecaster(BaseEstimator):
         naive: bool = True,
         score: str = "forward",
         window: int = 5,
-        selection: str = "one_se",
+        selection: str = "paired",
+        damped: bool = True,
+        dampings: Sequence[float] = DAMPINGS,
+        trend_weights: Sequence[float] = TREND_WEIGHTS,
     ) -> None:
         self.lags = lags
         self.gammas = gammas
@@ -210,6 +327,9 @@ class FeatureForecaster(BaseEstimator):
         self.score = score
         self.window = window
         self.selection = selection
+        self.damped = damped
+        self.dampings = dampings
+        self.trend_weights = trend_weights
 
     def _check_history(self, history: npt.ArrayLike, what: str) -> FloatArray:
         values = np.asarray(history, dtype=np.float64)
@@ -248,14 +368,28 @@ class FeatureForecaster(BaseEstimator):
             raise ValueError(f"lags must be an integer >= 1, got {self.lags!r}")
         if not 0 < self.coverage < 1:
             raise ValueError(f"coverage must be in (0, 1), got {self.coverage!r}")
-        if self.selection not in ("one_se", "min"):
-            raise ValueError(f"selection must be 'one_se' or 'min', got {self.selection!r}")
+        if self.selection not in ("paired", "one_se", "min"):
+            raise ValueError(
+                f"selection must be 'paired', 'one_se' or 'min', got {self.selection!r}"
+            )
         if self.score not in ("forward", "loo"):
             raise ValueError(f"score must be 'forward' or 'loo', got {self.score!r}")
         if not isinstance(self.window, int | np.integer) or self.window < 2:
             raise ValueError(f"window must be an integer >= 2, got {self.window!r}")
         if self.use_level not in ("auto", True, False):
             raise ValueError(f"use_level must be 'auto', True or False, got {self.use_level!r}")
+        dampings = np.asarray(self.dampings, dtype=np.float64)
+        trend_weights = np.asarray(self.trend_weights, dtype=np.float64)
+        if self.damped and (
+            dampings.ndim != 1 or not dampings.size or not np.all((dampings > 0) & (dampings < 1))
+        ):
+            raise ValueError(f"dampings must be values in (0, 1), got {self.dampings!r}")
+        if self.damped and (
+            trend_weights.ndim != 1
+            or not trend_weights.size
+            or not np.all((trend_weights > 0) & (trend_weights <= 1))
+        ):
+            raise ValueError(f"trend_weights must be values in (0, 1], got {self.trend_weights!r}")
         kernels = tuple(self.kernels)
         if not kernels or not set(kernels) <= {"rbf", "linear"}:
             raise ValueError(
@@ -273,6 +407,9 @@ class FeatureForecaster(BaseEstimator):
         self.models_: list[LSSVMRegressorCV | None] = []
         self.chosen_: list[str] = []
         drift = np.zeros(n_features)
+        damping = np.zeros(n_features)
+        trend_weight = np.zeros(n_features)
+        grid = _damped_grid(dampings, trend_weights) if self.naive and self.damped else None
         use_level = np.zeros(n_features, dtype=bool)
         rmse = np.zeros(n_features)
         for j in range(n_features):
@@ -284,6 +421,11 @@ class FeatureForecaster(BaseEstimator):
             if self.naive:
                 candidates.append(("persistence", None, False, target))
                 candidates.append(("drift", None, False, (target - target.mean()) * n / (n - 1)))
+            if grid is not None:
+                # its in-sample one-step errors are forecasts already (the filter is causal)
+                errors, _ = _damped_filter(np.diff(values[:, j]), *grid)
+                damped_pick = _damped_choice(errors)
+                candidates.append(("damped", None, False, errors[damped_pick, self.lags - 1 :]))
             for kernel in kernels:
                 for with_level in levels_options:
                     X = _inputs(values[:, j], self.lags, with_level)[:-1]
@@ -295,19 +437,30 @@ class FeatureForecaster(BaseEstimator):
             if self.score == "forward" and n - 3 >= 2:
                 scores = [
                     _forward_errors(
-                        values[:, j], self.lags, c[0], self.gammas, self.sigmas, self.window
+                        values[:, j],
+                        self.lags,
+                        c[0],
+                        self.gammas,
+                        self.sigmas,
+                        self.window,
+                        dampings,
+                        trend_weights,
                     )
                     for c in candidates
                 ]
-            pick = _select(scores, self.selection)
+            pick = _select(scores, self.selection, 0 if self.naive else None)
             name, chosen, with_level, _ = candidates[pick]
             residuals = scores[pick]
             self.models_.append(chosen)
             self.chosen_.append(name)
             drift[j] = target.mean() if name == "drift" else 0.0
+            if name == "damped" and grid is not None:
+                damping[j], trend_weight[j] = grid[0][damped_pick], grid[1][damped_pick]
             use_level[j] = with_level
             rmse[j] = np.sqrt(np.mean(residuals**2))
         self.drift_ = drift
+        self.damping_ = damping
+        self.trend_weight_ = trend_weight
         self.use_level_ = use_level
         self.rmse_ = rmse
         self.history_ = values
@@ -355,6 +508,12 @@ class FeatureForecaster(BaseEstimator):
             raise ValueError(f"context needs at least lags + 1 = {self.lags + 1} epochs")
         out = np.empty((steps, self.n_features_in_))
         for j, model in enumerate(self.models_):
+            if self.chosen_[j] == "damped":
+                path = _damped_path(
+                    np.diff(values[:, j]), self.damping_[j], self.trend_weight_[j], steps
+                )
+                out[:, j] = values[-1, j] + path
+                continue
             if model is None:  # persistence or drift: a constant change
                 out[:, j] = values[-1, j] + self.drift_[j] * np.arange(1, steps + 1)
                 continue

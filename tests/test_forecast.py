@@ -7,7 +7,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gprwarn.forecast import FeatureForecaster, _forward_errors, _select, min_epochs
+from gprwarn.forecast import (
+    DAMPINGS,
+    TREND_WEIGHTS,
+    FeatureForecaster,
+    _damped_filter,
+    _damped_forward_errors,
+    _damped_grid,
+    _forward_errors,
+    _select,
+    min_epochs,
+)
 
 pytestmark = pytest.mark.usefixtures("single_threaded_blas")
 
@@ -210,3 +220,111 @@ def test_forecast_is_equivariant_to_affine_changes_of_units(scale, sign, offset,
     base = FeatureForecaster().fit(history).predict(3)
     moved = FeatureForecaster().fit(history * scale + offset).predict(3)
     np.testing.assert_allclose((moved - offset) / scale, base, rtol=1e-6, atol=1e-6)
+
+
+def _geometric_levels(ratio: float, n: int = 21) -> np.ndarray:
+    """10 + sum of the changes 2 r^t: the level of a geometrically slowing trend."""
+    changes = 2.0 * ratio ** np.arange(n - 1)
+    return 10.0 + np.concatenate([[0.0], np.cumsum(changes)])
+
+
+def test_damped_filter_is_exact_on_a_geometric_series_and_matches_holts_recursion():
+    changes = np.diff(_geometric_levels(0.8))
+    phi, beta = _damped_grid((0.5, 0.8), (0.25, 1.0))
+    errors, trend = _damped_filter(changes, phi, beta)
+    exact = np.isclose(phi, 0.8)
+    np.testing.assert_allclose(errors[exact], 0.0, atol=1e-12)
+    np.testing.assert_allclose(trend[exact], changes[-1], rtol=1e-12)
+    # Holt's damped trend with alpha = 1, written out for one grid point
+    b, expected = changes[0], []
+    for d in changes[1:]:
+        expected.append(d - 0.5 * b)
+        b = 0.25 * d + 0.75 * 0.5 * b
+    k = int(np.flatnonzero(np.isclose(phi, 0.5) & np.isclose(beta, 0.25))[0])
+    np.testing.assert_allclose(errors[k], expected, rtol=1e-12)
+    assert trend[k] == pytest.approx(b)
+
+
+def test_damped_forward_errors_choose_the_damping_on_the_past_only():
+    rng = np.random.default_rng(3)
+    levels = _geometric_levels(0.7, 16) + rng.normal(0.0, 0.05, 16)
+    changes = np.diff(levels)
+    grid = _damped_grid(DAMPINGS, TREND_WEIGHTS)
+    origins = [9, 11, 14]
+    got = _damped_forward_errors(changes, *grid, origins)
+    for value, i in zip(got, origins, strict=True):
+        # brute force: refit the grid on the changes before i, forecast change i
+        sse = []
+        for p, w in zip(*grid, strict=True):
+            e, _ = _damped_filter(changes[:i], np.array([p]), np.array([w]))
+            sse.append(np.sum(e**2))
+        p, w = grid[0][int(np.argmin(sse))], grid[1][int(np.argmin(sse))]
+        _, b = _damped_filter(changes[:i], np.array([p]), np.array([w]))
+        assert value == pytest.approx(changes[i] - p * b[0], rel=1e-12, abs=1e-14)
+
+
+@pytest.mark.parametrize("ratio", [0.5, 0.8, 0.95])
+def test_a_geometric_series_is_forecast_exactly_by_the_damped_trend(ratio):
+    levels = _geometric_levels(ratio)
+    model = FeatureForecaster().fit(levels[:16, None])
+    assert model.chosen_ == ["damped"] and model.damping_[0] == pytest.approx(ratio)
+    pred, lower, upper = model.predict(5, return_interval=True)
+    np.testing.assert_allclose(pred[:, 0], levels[16:], rtol=1e-12)
+    np.testing.assert_allclose(upper - lower, 0.0, atol=1e-9)
+    # rolling: the fixed model continues any context of the same series exactly
+    for end in range(16, 21):
+        one = model.predict(1, context=levels[:end, None])
+        assert one[0, 0] == pytest.approx(levels[end], rel=1e-12)
+
+
+def test_a_slowing_trend_is_not_carried_on_at_full_speed():
+    """A feature whose change shrinks by a fifth each epoch, with survey noise.
+
+    The last value lags behind it; a drift or a linear model carries the early
+    speed on. Over twenty noisy copies the forecaster's 5-step error is
+    smaller than the last value's, and than the one-standard-error choice
+    without the damped candidate, the default before it was offered.
+    """
+    errors = {"new": [], "old": [], "last": []}
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        levels = _geometric_levels(0.8) + rng.normal(0.0, 0.02, 21)
+        truth = levels[16:]
+        new = FeatureForecaster().fit(levels[:16, None]).predict(5)[:, 0]
+        old = FeatureForecaster(selection="one_se", window=5, damped=False)
+        old_pred = old.fit(levels[:16, None]).predict(5)[:, 0]
+        errors["new"].append(np.abs(new - truth).mean())
+        errors["old"].append(np.abs(old_pred - truth).mean())
+        errors["last"].append(np.abs(levels[15] - truth).mean())
+    mean = {k: float(np.mean(v)) for k, v in errors.items()}
+    assert mean["new"] < 0.8 * mean["last"]
+    assert mean["new"] < mean["old"]
+
+
+def test_paired_rule_keeps_persistence_unless_the_gain_is_consistent():
+    persistence = np.array([1.0, 1.0, 1.0, 1.0])
+    lucky = np.array([0.0, 1.2, 0.0, 1.2])  # mean square 0.72 < 1; gains 1, -0.44: inconsistent
+    steady = np.array([0.5, 0.6, 0.5, 0.6])  # gains 0.75, 0.64, 0.75, 0.64: mean 0.695, SE 0.032
+    assert _select([persistence, lucky], "min") == 1
+    assert _select([persistence, lucky], "paired", baseline=0) == 0
+    assert _select([persistence, steady], "paired", baseline=0) == 1
+    # relative gains: a slowing trend's large early errors do not decide alone
+    shrinking = np.array([8.0, 4.0, 2.0, 1.0])
+    assert _select([shrinking, 0.1 * shrinking], "paired", baseline=0) == 1
+    # an error where persistence was exact vetoes the change
+    assert _select([np.array([1.0, 0.0]), np.array([0.1, 1e-3])], "paired", baseline=0) == 0
+    # without a baseline (no persistence among the candidates) it is the one-SE rule
+    assert _select([persistence, steady], "paired") == 1
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"dampings": (0.5, 1.0)}, "dampings must be"),
+        ({"dampings": ()}, "dampings must be"),
+        ({"trend_weights": (0.0,)}, "trend_weights must be"),
+    ],
+)
+def test_bad_damped_grids_are_named(params, message):
+    with pytest.raises(ValueError, match=message):
+        FeatureForecaster(**params).fit(np.ones((8, 1)))
