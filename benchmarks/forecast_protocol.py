@@ -5,6 +5,14 @@ Run::
     python benchmarks/forecast_protocol.py                      # samples/blast20.nc if present
     python benchmarks/forecast_protocol.py --survey FILE.nc     # any survey with >= 21 epochs
     python benchmarks/forecast_protocol.py --synthetic          # the built-in synthetic site
+    python benchmarks/forecast_protocol.py --campaign DIR       # every sequence of a campaign
+
+A campaign's sequences have 10 blasts (11 epochs), too few for 16 + 5: the
+protocol is adapted to train on epochs 0-7 and predict 8-10 (the study's
+split is 16 of 21, 76 %; 8 of 11 is 73 %, and 8 epochs are the fewest the
+forward score can use with two origins), for the features the study learned
+from only, and the errors are averaged over the sequences where a feature is
+finite.
 
 The features are those of ``gprwarn features``: the 42 blocks nearest the
 opening on the reference epoch, thresholds fixed on that epoch. Three ways to
@@ -127,10 +135,58 @@ def run(history: np.ndarray, **params) -> dict[str, np.ndarray]:
     return out
 
 
+def campaign(directory: Path, params: dict) -> int:
+    """The adapted protocol (train on 0-7, predict 8-10) over every sequence of a campaign."""
+    from gprwarn.survey import read_survey
+
+    train, test = 8, 3
+    studied = [f - 1 for f in (2, 8, 13, 14)]
+    rows: dict[str, list[list[float]]] = {k: [] for k in ("model", "last", "roll", "lastroll")}
+    worse = np.zeros(len(studied), dtype=int)
+    counted = np.zeros(len(studied), dtype=int)
+    paths = sorted(directory.glob("*.nc"))
+    for path in paths:
+        history = feature_history(read_survey(path))[: train + test][:, studied]
+        if len(history) < train + test:
+            continue
+        finite = np.all(np.isfinite(history), axis=0)
+        cols = np.flatnonzero(finite)
+        model = FeatureForecaster(**params).fit(history[:train, cols])
+        truth = history[train:, cols]
+        got = {
+            "model": model.predict(test),
+            "last": np.repeat(history[train - 1 : train, cols], test, axis=0),
+            "roll": np.array(
+                [model.predict(1, context=history[:t, cols])[0] for t in range(train, 11)]
+            ),
+            "lastroll": history[train - 1 : train + test - 1, cols],
+        }
+        for key, pred in got.items():
+            row = np.full(len(studied), np.nan)
+            row[cols] = relative_error(pred, truth)
+            rows[key].append(list(row))
+        worse[cols] += np.array(rows["model"][-1])[cols] > np.array(rows["last"][-1])[cols] + 1e-9
+        counted[cols] += 1
+    table = {k: np.array(v) for k, v in rows.items()}
+    print(f"source: {directory} ({len(table['model'])} sequences); train epochs 0-7, predict 8-10")
+    print("FeatureForecaster(" + ", ".join(f"{k}={v!r}" for k, v in params.items()) + ")")
+    print("mean relative error over the 3 predicted epochs and the sequences, percent")
+    print(f"{'feature':>8} {'3-step':>8} {'last':>8} {'roll':>8} {'last':>8}  worse than last")
+    for k, j in enumerate(studied):
+        cells = []
+        for key in ("model", "last", "roll", "lastroll"):
+            col = table[key][:, k]
+            col = col[np.isfinite(col)]
+            cells.append(f"{col.mean():8.2f}" if col.size else f"{'n/a':>8}")
+        print(f"{j + 1:>8} " + " ".join(cells) + f"  {worse[k]} of {counted[k]}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--survey", type=Path, default=None)
     parser.add_argument("--synthetic", action="store_true")
+    parser.add_argument("--campaign", type=Path, default=None, help="a campaign directory")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic site")
     parser.add_argument(
         "--score", choices=("forward", "loo"), default="forward", help="FeatureForecaster score"
@@ -145,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
         "--no-naive", action="store_true", help="LS-SVM candidates only (no persistence/drift)"
     )
     args = parser.parse_args(argv)
+    params = {"score": args.score, "selection": args.selection, "naive": not args.no_naive}
+    if args.campaign is not None:
+        return campaign(args.campaign, params)
 
     sample = ROOT / "samples" / "blast20.nc"
     if args.synthetic or (args.survey is None and not sample.exists()):
@@ -165,7 +224,6 @@ def main(argv: list[str] | None = None) -> int:
     history = history[: TRAIN + TEST]
     finite = np.all(np.isfinite(history), axis=0)
     truth = history[TRAIN:]
-    params = {"score": args.score, "selection": args.selection, "naive": not args.no_naive}
     preds = run(history[:, finite], **params)
     errors = {k: np.full(history.shape[1], np.nan) for k in preds}
     for k, p in preds.items():
