@@ -68,9 +68,19 @@ class StoreError(RuntimeError):
 
 
 class StoreConfigError(StoreError):
-    """The store named cannot be opened as asked: an unknown URL scheme, a missing driver.
+    """The store named cannot be opened as asked: an unknown URL scheme, a missing driver...
 
     A usage error (``gprwarn ingest`` exits 2) rather than a store that failed.
+    """
+
+
+class StoreConnectError(StoreConfigError):
+    """The store's server cannot be reached or refuses the login.
+
+    A wrong URL, host, port, database, user or password (or a server that is
+    down: from here the two look alike). A usage error as its parent is:
+    what the command was given cannot reach a store (``gprwarn ingest`` exits
+    2), unlike a store that answers but cannot be used (exit 3).
     """
 
 

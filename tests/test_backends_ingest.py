@@ -10,9 +10,16 @@ parallel). What the stores hold is compared through the store interface
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import socket
+import struct
 import subprocess
 import sys
+import threading
+import time
+import urllib.parse
 from pathlib import Path
 
 import pytest
@@ -227,24 +234,6 @@ def test_a_server_url_without_psycopg_is_one_line_exit_2_or_unknown(tmp_path, cl
 # ---------------------------------------------------------------- PostgreSQL, concurrent
 
 
-def test_four_processes_on_four_sites_at_once_all_store_every_epoch_once(postgres_url, tmp_path):
-    files = [
-        write_survey(
-            site_survey(site_id=f"p{i}", convergence=CLOSING[:6], seed=i), tmp_path / f"{i}.nc"
-        )
-        for i in range(4)
-    ]
-    procs = [_gprwarn("ingest", "--db", postgres_url, "--model", "none", str(f)) for f in files]
-    outs = [p.communicate(timeout=300) for p in procs]
-    for p, (_, err) in zip(procs, outs, strict=True):
-        assert p.returncode == 0, err
-    with open_store(postgres_url, read_only=True) as store:
-        assert store.site_ids() == ["p0", "p1", "p2", "p3"]
-        stored = [(s.site_id, s.time_ns) for i in range(4) for s in store.summaries(f"p{i}")]
-        assert len(stored) == len(set(stored)) == 4 * 6
-        assert all(store.file_known(_sha256(f)) for f in files)
-
-
 def test_two_processes_on_one_site_serialise_without_duplicate_or_error(postgres_url, tmp_path):
     shared = write_survey(site_survey(site_id="shared", convergence=CLOSING), tmp_path / "s.nc")
     copies = [shutil.copy(shared, tmp_path / f"copy{i}.nc") for i in range(2)]
@@ -292,3 +281,261 @@ def test_status_and_history_load_no_numpy_on_either_backend(store_url, three_sit
         code, loaded = json.loads(Path(mods).read_text())
         assert code in (0, 2), command  # it worked: CRITICAL is the worst site's level
         assert "numpy" not in loaded, command
+
+
+def test_eight_processes_over_four_sites_store_every_epoch_once(postgres_url, tmp_path):
+    # Two files a site, overlapping (both start at the site's event 0, so either may
+    # found it), and all eight processes started at once: two writers of each site
+    # race for its lock while the other sites' writers run beside them.
+    surveys = {
+        f"q{i}": site_survey(site_id=f"q{i}", convergence=CLOSING[:8], seed=i) for i in range(4)
+    }
+    files = []
+    for site_id, survey in surveys.items():
+        for name, part in (("a", slice(0, 5)), ("b", [0, 3, 4, 5, 6, 7])):
+            (piece,) = _split(survey, [part])
+            files.append(write_survey(piece, tmp_path / f"{site_id}{name}.nc"))
+    procs = [_gprwarn("ingest", "--db", postgres_url, "--model", "none", str(f)) for f in files]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err
+    with open_store(postgres_url, read_only=True) as store:
+        assert store.site_ids() == sorted(surveys)
+        for site_id, survey in surveys.items():
+            epochs = store.epochs(site_id)
+            times = [e.time_ns for e in epochs]
+            assert times == sorted(set(times)) and len(times) == 8, site_id
+            assert [e.digest for e in epochs] == [survey.epoch_digest(i) for i in range(8)]
+        assert all(store.file_known(_sha256(f)) for f in files)
+
+
+# ---------------------------------------------------------------- PostgreSQL, failures
+
+
+def _schema_connection(url: str):
+    """A connection of the test's own to the store's database and schema (manual commits)."""
+    import psycopg
+
+    return psycopg.connect(url)
+
+
+def _hold_file_row(conn, path: Path) -> None:
+    """Insert, uncommitted, the ``files`` row an ingest of ``path`` writes last.
+
+    The ingest's own insert of that row then waits for this transaction, with
+    its site and epochs already written: a writer held mid-transaction for as
+    long as the test likes, without a sleep or a hook in the code.
+    """
+    conn.execute(
+        "INSERT INTO files VALUES (%s, 'held by the test', 'nobody', 0, 0)", (_sha256(path),)
+    )
+
+
+def _waiting_backend(conn_url: str, proc: subprocess.Popen, timeout: float = 120) -> int:
+    """The server pid of the session waiting for a lock on ``files``; fails if ``proc`` ends."""
+    import psycopg
+
+    deadline = time.monotonic() + timeout
+    with psycopg.connect(conn_url, autocommit=True) as watcher:
+        while True:
+            row = watcher.execute(
+                "SELECT pid FROM pg_stat_activity WHERE datname = current_database() "
+                "AND wait_event_type = 'Lock' AND query LIKE 'INSERT INTO files%%'"
+            ).fetchone()
+            if row is not None:
+                return int(row[0])
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the ingest never reached its files row"
+            time.sleep(0.05)
+
+
+def _backend_gone(conn_url: str, pid: int, timeout: float = 60) -> None:
+    import psycopg
+
+    deadline = time.monotonic() + timeout
+    with psycopg.connect(conn_url, autocommit=True) as watcher:
+        while watcher.execute(
+            "SELECT count(*) FROM pg_stat_activity WHERE pid = %s", (pid,)
+        ).fetchone() != (0,):
+            assert time.monotonic() < deadline, f"server process {pid} still there"
+            time.sleep(0.05)
+
+
+def test_a_writer_killed_mid_transaction_leaves_nothing_of_its_file(postgres_url, closing_file):
+    import psycopg
+
+    with _schema_connection(postgres_url) as held:
+        open_store(postgres_url).close()  # the schema, so the test can hold a row in it
+        _hold_file_row(held, closing_file)
+        proc = _gprwarn("ingest", "--db", postgres_url, "--model", "none", str(closing_file))
+        try:
+            pid = _waiting_backend(postgres_url, proc)
+            with psycopg.connect(postgres_url, autocommit=True) as watcher:
+                # Mid-transaction indeed: the waiting session has written epochs.
+                wrote = watcher.execute(
+                    "SELECT count(*) FROM pg_locks WHERE pid = %s "
+                    "AND relation = 'epochs'::regclass AND mode = 'RowExclusiveLock'",
+                    (pid,),
+                ).fetchone()
+            assert wrote == (1,)
+            os.kill(proc.pid, signal.SIGKILL)
+            assert proc.wait(timeout=30) == -signal.SIGKILL
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+        held.rollback()  # the killed writer's insert goes on, then finds its client gone
+    _backend_gone(postgres_url, pid)
+    with open_store(postgres_url, read_only=True) as store:
+        assert store.site_ids() == [] and store.summaries("site-a") == []
+        assert not store.file_known(_sha256(closing_file))
+    again = _run("ingest", "--db", postgres_url, "--model", "none", str(closing_file))
+    assert again.exit_code == 0, again.output
+    with open_store(postgres_url, read_only=True) as store:
+        assert len(store.epochs("site-a")) == len(CLOSING)
+
+
+def _with_password(url: str, password: str) -> str:
+    parts = urllib.parse.urlsplit(url)
+    user, _, host = parts.netloc.rpartition("@")
+    return urllib.parse.urlunsplit(
+        (parts.scheme, f"{user}:{password}@{host}", parts.path, parts.query, "")
+    )
+
+
+def test_the_server_lost_mid_batch_is_one_line_naming_the_store_and_the_rerun_completes(
+    postgres_url, tmp_path
+):
+    import psycopg
+
+    files = [
+        write_survey(site_survey(site_id=f"m{i}", convergence=CLOSING[:4]), tmp_path / f"{i}.nc")
+        for i in range(3)
+    ]
+    # A password in the URL (trust authentication never asks for it): it must never show.
+    url = _with_password(postgres_url, "s3cret")
+    open_store(url).close()
+    with _schema_connection(postgres_url) as held:
+        _hold_file_row(held, files[1])
+        proc = _gprwarn("ingest", "--db", url, "--model", "none", *map(str, files))
+        try:
+            pid = _waiting_backend(postgres_url, proc)
+            with psycopg.connect(postgres_url, autocommit=True) as admin:
+                # The server ends the ingest's session, as a restart or a failover would.
+                assert admin.execute("SELECT pg_terminate_backend(%s)", (pid,)).fetchone() == (
+                    True,
+                )
+            out, err = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        held.rollback()
+    assert proc.returncode == 3, (out, err)
+    assert "s3cret" not in out + err and "Traceback" not in err
+    (line,) = err.splitlines()
+    name = postgres_url.replace("postgresql://", "")
+    assert line.startswith(f"gprwarn ingest: postgresql://{name}: lost the connection"), line
+    assert "1 stored" in out and "2 not ingested" in out, out
+    with open_store(postgres_url, read_only=True) as store:
+        assert store.site_ids() == ["m0"]
+    again = _gprwarn("ingest", "--db", url, "--model", "none", *map(str, files))
+    out, err = again.communicate(timeout=300)
+    assert again.returncode == 0, err
+    assert "2 stored" in out and "1 unchanged" in out, out
+    with open_store(postgres_url, read_only=True) as store:
+        assert store.site_ids() == ["m0", "m1", "m2"]
+        assert all(len(store.summaries(s)) == 4 for s in store.site_ids())
+
+
+class _PasswordRefuser:
+    """A TCP server that speaks just enough of the PostgreSQL protocol to refuse a password.
+
+    The test server trusts every local login, so a wrong password is tested
+    against this: it declines SSL and GSS encryption, asks for a cleartext
+    password, records it, and answers as PostgreSQL does to a wrong one
+    (FATAL, SQLSTATE 28P01).
+    """
+
+    def __init__(self) -> None:
+        self.passwords: list[bytes] = []
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self.server.accept()
+            except OSError:
+                return
+            with conn:
+                try:
+                    while True:
+                        (length,) = struct.unpack("!i", self._read(conn, 4))
+                        body = self._read(conn, length - 4)
+                        code = struct.unpack("!i", body[:4])[0]
+                        if code in (80877103, 80877104):  # SSLRequest, GSSENCRequest
+                            conn.sendall(b"N")
+                            continue
+                        break  # the startup message
+                    conn.sendall(b"R" + struct.pack("!ii", 8, 3))  # cleartext password
+                    assert self._read(conn, 1) == b"p"
+                    (length,) = struct.unpack("!i", self._read(conn, 4))
+                    self.passwords.append(self._read(conn, length - 4).rstrip(b"\0"))
+                    fields = b"SFATAL\0VFATAL\0C28P01\0Mpassword authentication failed\0\0"
+                    conn.sendall(b"E" + struct.pack("!i", len(fields) + 4) + fields)
+                except (OSError, AssertionError, struct.error):
+                    pass
+
+    @staticmethod
+    def _read(conn, n: int) -> bytes:
+        data = b""
+        while len(data) < n:
+            chunk = conn.recv(n - len(data))
+            if not chunk:
+                raise OSError("closed")
+            data += chunk
+        return data
+
+    def close(self) -> None:
+        self.server.close()
+
+
+@pytest.fixture
+def password_refuser():
+    server = _PasswordRefuser()
+    yield server
+    server.close()
+
+
+@pytest.mark.parametrize("what", ["host", "port", "database", "user", "password", "malformed"])
+def test_a_store_that_cannot_be_reached_is_one_line_exit_2_or_unknown(
+    what, postgres_database, password_refuser, closing_file
+):
+    server = postgres_database.rsplit("/", 1)[0]  # postgresql://postgres@127.0.0.1:5432
+    url = {
+        "host": "postgresql://postgres:s3cret@host.invalid:5432/postgres",
+        "port": "postgresql://postgres:s3cret@127.0.0.1:1/postgres",
+        "database": f"{_with_password(server + '/no_such_database', 's3cret')}",
+        "user": f"{server.replace('postgres@', 'nobody:s3cret@')}/postgres",
+        "password": f"postgresql://postgres:s3cret@127.0.0.1:{password_refuser.port}/postgres",
+        "malformed": "postgresql://postgres:s3cret@127.0.0.1:notaport/postgres",
+    }[what]
+    ingest = _run("ingest", "--db", url, "--model", "none", str(closing_file))
+    assert ingest.exit_code == 2, ingest.output
+    (line,) = ingest.stderr.splitlines()
+    assert line.startswith("gprwarn ingest: postgresql://postgres@") or line.startswith(
+        "gprwarn ingest: postgresql://nobody@"
+    ), line
+    assert "cannot connect to the store" in line and "s3cret" not in ingest.output
+    status = _run("status", "--db", url)
+    assert status.exit_code == 3
+    (line,) = status.stdout.splitlines()
+    assert line.startswith("UNKNOWN: gprwarn status: postgresql://") and "s3cret" not in line
+    history = _run("history", "--db", url, "site-a")
+    assert history.exit_code == 1 and "s3cret" not in history.output
+    assert len(history.stderr.splitlines()) == 1
+    if what == "password":
+        assert password_refuser.passwords == [b"s3cret"] * 3  # it was asked, and refused

@@ -118,11 +118,12 @@ def not_applied_lines(
 ) -> list[str]:
     """:func:`not_applied_line` for each of ``site_ids`` in the store at ``db`` that kept
     some of the ``given`` settings, sorted by site (none when nothing was given)."""
-    if not given:
-        return []
+    wanted = sorted(set(site_ids))
+    if not given or not wanted:
+        return []  # nor open the store: one the batch could not open fails here too
     lines = []
     with open_store(db, create=False) as store:
-        for site_id in sorted(set(site_ids)):
+        for site_id in wanted:
             if differences := settings_not_applied(store, site_id, given):
                 lines.append(not_applied_line(site_id, differences))
     return lines

@@ -42,7 +42,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from gprwarn.exceptions import StoreConfigError, StoreError
+from gprwarn.exceptions import StoreConfigError, StoreConnectError, StoreError
 from gprwarn.store.base import (
     Assessment,
     EpochRecord,
@@ -115,6 +115,13 @@ MIGRATIONS: tuple[str, ...] = (
     "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
+
+#: SQLSTATE classes of a server that answers but cannot do the work: insufficient
+#: resources (disk full, out of memory, too many connections), operator
+#: intervention (shutting down, statement cancelled), system error (I/O).
+UNUSABLE_CLASSES = ("53", "57", "58")
+#: Single SQLSTATEs of the same kind: a read-only session (a standby), no privilege.
+UNUSABLE_STATES = ("25006", "42501")
 
 
 def redact_url(url: str) -> str:
@@ -189,11 +196,13 @@ class PostgresStore(Store):
             # in transaction(), and reads see the latest commits.
             self._conn = psycopg.connect(url, autocommit=True, connect_timeout=CONNECT_TIMEOUT_S)
         except psycopg.Error as exc:
+            # A wrong host, port, database, user or password, or a malformed URL: what
+            # the command was given cannot reach a store (StoreConnectError, a usage error).
             message = f"{self.name}: cannot connect to the store: {_one_line(exc)}"
-            raise StoreError(message) from None
+            raise StoreConnectError(message) from None
         try:
             if read_only:
-                self._conn.execute("SET default_transaction_read_only = on")
+                self._execute("SET default_transaction_read_only = on")
             self._migrate(create=create and not read_only)
         except psycopg.Error as exc:
             self._conn.close()
@@ -209,13 +218,13 @@ class PostgresStore(Store):
         # pg_tables by a query, not to_regclass(): a query reads the catalog as of its
         # own start, so a process that waited for the migration lock sees the tables
         # the holder committed (to_regclass may answer from a stale catalog cache).
-        row = self._conn.execute(
+        row = self._execute(
             "SELECT count(*) FROM pg_catalog.pg_tables "
             "WHERE schemaname = current_schema() AND tablename = 'schema_version'"
         ).fetchone()
         if row is None or not row[0]:
             return 0
-        got = self._conn.execute("SELECT version FROM schema_version").fetchone()
+        got = self._execute("SELECT version FROM schema_version").fetchone()
         return 0 if got is None else int(got[0])
 
     def _migrate(self, *, create: bool) -> None:
@@ -245,13 +254,13 @@ class PostgresStore(Store):
                     f"understands ({SCHEMA_VERSION}); upgrade gprwarn"
                 )
             if version == 0:
-                self._conn.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
-                self._conn.execute("INSERT INTO schema_version VALUES (0)")
+                self._execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+                self._execute("INSERT INTO schema_version VALUES (0)")
             for step in range(version, SCHEMA_VERSION):
                 for statement in MIGRATIONS[step].split(";"):
                     if statement.strip():
-                        self._conn.execute(statement)
-                self._conn.execute("UPDATE schema_version SET version = %s", (step + 1,))
+                        self._execute(statement)
+                self._execute("UPDATE schema_version SET version = %s", (step + 1,))
 
     # ------------------------------------------------------------ transactions
 
@@ -262,19 +271,63 @@ class PostgresStore(Store):
         if self.read_only:
             raise StoreError(f"{self.name}: the store was opened read-only")
         sites = [site_id] if isinstance(site_id, str) else list(site_id or [])
-        with self._conn.transaction():
+        # BEGIN, COMMIT and ROLLBACK by hand rather than psycopg's transaction block:
+        # that one logs a warning (printed on stderr when the application has no
+        # logging set up) when it cannot roll back on a connection the server closed,
+        # and a lost connection must be one line.
+        self._execute("BEGIN")
+        try:
             if sites:
-                self._conn.execute("SELECT pg_advisory_xact_lock_shared(%s)", (GLOBAL_LOCK,))
+                self._execute("SELECT pg_advisory_xact_lock_shared(%s)", (GLOBAL_LOCK,))
                 # Sorted: two writers of overlapping site sets cannot deadlock.
                 for key in sorted({lock_key(f"site:{s}") for s in sites}):
-                    self._conn.execute("SELECT pg_advisory_xact_lock(%s)", (key,))
+                    self._execute("SELECT pg_advisory_xact_lock(%s)", (key,))
             else:
-                self._conn.execute("SELECT pg_advisory_xact_lock(%s)", (GLOBAL_LOCK,))
+                self._execute("SELECT pg_advisory_xact_lock(%s)", (GLOBAL_LOCK,))
             self._in_transaction = True
             try:
                 yield
             finally:
                 self._in_transaction = False
+        except BaseException:
+            if not (self._conn.closed or self._conn.broken):
+                self._execute("ROLLBACK")
+            # A lost connection leaves nothing to roll back: the server aborts the
+            # transaction of a session that ends, whatever ended it.
+            raise
+        self._execute("COMMIT")
+
+    def _execute(self, query: str, params: Sequence[Any] | None = None) -> Any:
+        """``self._conn.execute``, a lost or unusable server turned into a :class:`StoreError`."""
+        with self._errors():
+            return self._conn.execute(query, params)
+
+    @contextmanager
+    def _errors(self) -> Iterator[None]:
+        """Raise the :class:`StoreError` a server error in the block means, if any."""
+        try:
+            yield
+        except self._psycopg.Error as exc:
+            error = self._store_error(exc)
+            if error is None:
+                raise
+            raise error from None
+
+    def _store_error(self, exc: BaseException) -> StoreError | None:
+        """The :class:`StoreError` a server error means, or None for one that is a bug here.
+
+        The connection lost (the server restarted or went away, the session was
+        terminated) or a server that answers but cannot do the work (out of disk,
+        shutting down, a read-only standby, no privilege) is the store's failure:
+        the batch stops with one line naming the store. Any other error (a
+        constraint, a lock timeout a caller set) is left as it is.
+        """
+        state = getattr(exc, "sqlstate", None) or ""
+        if self._conn.closed or self._conn.broken or state[:2] == "08":
+            return StoreError(f"{self.name}: lost the connection to the store: {_one_line(exc)}")
+        if state[:2] in UNUSABLE_CLASSES or state in UNUSABLE_STATES:
+            return StoreError(f"{self.name}: the store cannot be used: {_one_line(exc)}")
+        return None
 
     def _require_transaction(self) -> None:
         if not self._in_transaction:
@@ -283,31 +336,31 @@ class PostgresStore(Store):
     # ------------------------------------------------------------ sites
 
     def site_ids(self) -> list[str]:
-        rows = self._conn.execute("SELECT site_id FROM sites ORDER BY site_id").fetchall()
+        rows = self._execute("SELECT site_id FROM sites ORDER BY site_id").fetchall()
         return [r[0] for r in rows]
 
     def get_site(self, site_id: str) -> SiteRecord | None:
-        row = self._conn.execute(
+        row = self._execute(
             f"SELECT {SITE_COLUMNS} FROM sites WHERE site_id = %s", (site_id,)
         ).fetchone()
         return None if row is None else site_from_row(row)
 
     def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
-        row = self._conn.execute(
+        row = self._execute(
             "SELECT reference, settings FROM sites WHERE site_id = %s", (site_id,)
         ).fetchone()
         return None if row is None else (json.loads(row[0]), json.loads(row[1]))
 
     def put_site(self, site: SiteRecord) -> None:
         self._require_transaction()
-        self._conn.execute(
+        self._execute(
             "INSERT INTO sites VALUES (%s, %s, %s, %s, %s, %s)", site_values(site, _time.time())
         )
 
     # ------------------------------------------------------------ epochs
 
     def epoch_digests(self, site_id: str, times_ns: Sequence[int]) -> dict[int, tuple[str, str]]:
-        rows = self._conn.execute(
+        rows = self._execute(
             # bigint[] whatever array type a driver version picks for Python ints
             # (a numeric[] would cast the key and bypass its index).
             "SELECT time_ns, digest, source FROM epochs "
@@ -328,32 +381,34 @@ class PostgresStore(Store):
             f"INSERT INTO epochs ({EPOCH_COLUMNS}) VALUES ({', '.join(['%s'] * len(names))})"
             f"{conflict}"
         )
-        for r in records:
+        # executemany: psycopg pipelines the statements, one round trip for them all
+        # rather than one per epoch (what copy-store's thousands of epochs need).
+        with self._conn.cursor() as cursor, self._errors():
             if replace:
                 # The file an old version came from no longer describes the store:
                 # forget its hash, so ingesting it again is not skipped as unchanged.
-                self._conn.execute(
+                cursor.executemany(
                     "DELETE FROM files WHERE file_hash IN (SELECT file_hash FROM epochs "
                     "WHERE site_id = %s AND time_ns = %s)",
-                    (r.site_id, int(r.time_ns)),
+                    [(r.site_id, int(r.time_ns)) for r in records],
                 )
-            self._conn.execute(insert, epoch_values(r, now))
+            cursor.executemany(insert, [epoch_values(r, now) for r in records])
 
     def summaries(
         self, site_id: str, *, since_ns: int | None = None, lookback: int = 0
     ) -> list[EpochSummary]:
         if since_ns is None:
-            rows = self._conn.execute(
+            rows = self._execute(
                 f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s ORDER BY time_ns",
                 (site_id,),
             ).fetchall()
             return [summary_from_row(r) for r in rows]
-        before = self._conn.execute(
+        before = self._execute(
             f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s AND time_ns < %s "
             "ORDER BY time_ns DESC LIMIT %s",
             (site_id, int(since_ns), int(lookback)),
         ).fetchall()
-        after = self._conn.execute(
+        after = self._execute(
             f"SELECT {SUMMARY_COLUMNS} FROM epochs WHERE site_id = %s AND time_ns >= %s "
             "ORDER BY time_ns",
             (site_id, int(since_ns)),
@@ -361,14 +416,14 @@ class PostgresStore(Store):
         return [summary_from_row(r) for r in [*reversed(before), *after]]
 
     def epoch_event(self, site_id: str, time_ns: int) -> int | None:
-        row = self._conn.execute(
+        row = self._execute(
             "SELECT event FROM epochs WHERE site_id = %s AND time_ns = %s",
             (site_id, int(time_ns)),
         ).fetchone()
         return None if row is None or row[0] is None else int(row[0])
 
     def epochs(self, site_id: str) -> list[EpochRecord]:
-        rows = self._conn.execute(
+        rows = self._execute(
             f"SELECT {RECORD_COLUMNS} FROM epochs WHERE site_id = %s ORDER BY time_ns",
             (site_id,),
         ).fetchall()
@@ -376,7 +431,7 @@ class PostgresStore(Store):
 
     def set_assessments(self, site_id: str, assessments: Sequence[Assessment]) -> None:
         self._require_transaction()
-        with self._conn.cursor() as cursor:
+        with self._conn.cursor() as cursor, self._errors():
             cursor.executemany(
                 "UPDATE epochs SET level = %s, findings = %s WHERE site_id = %s AND time_ns = %s",
                 [
@@ -389,18 +444,18 @@ class PostgresStore(Store):
 
     def delete_site(self, site_id: str) -> int:
         self._require_transaction()
-        gone = self._conn.execute("DELETE FROM epochs WHERE site_id = %s", (site_id,)).rowcount
-        self._conn.execute("DELETE FROM files WHERE site_id = %s", (site_id,))
-        self._conn.execute("DELETE FROM sites WHERE site_id = %s", (site_id,))
+        gone = self._execute("DELETE FROM epochs WHERE site_id = %s", (site_id,)).rowcount
+        self._execute("DELETE FROM files WHERE site_id = %s", (site_id,))
+        self._execute("DELETE FROM sites WHERE site_id = %s", (site_id,))
         return int(gone)
 
     def file_known(self, file_hash: str) -> bool:
-        row = self._conn.execute("SELECT 1 FROM files WHERE file_hash = %s", (file_hash,))
+        row = self._execute("SELECT 1 FROM files WHERE file_hash = %s", (file_hash,))
         return row.fetchone() is not None
 
     def record_file(self, file_hash: str, path: str, site_id: str, n_epochs: int) -> None:
         self._require_transaction()
-        self._conn.execute(
+        self._execute(
             "INSERT INTO files VALUES (%s, %s, %s, %s, %s) ON CONFLICT (file_hash) DO UPDATE "
             "SET path = EXCLUDED.path, site_id = EXCLUDED.site_id, "
             "n_epochs = EXCLUDED.n_epochs, ingested_at = EXCLUDED.ingested_at",
@@ -418,11 +473,11 @@ class PostgresStore(Store):
             "WHERE epochs.site_id = w.site_id ORDER BY time_ns DESC LIMIT 1) e"
         )
         if site_ids is None:
-            rows = self._conn.execute(
+            rows = self._execute(
                 f"SELECT {columns} FROM sites w {latest_of} ORDER BY w.site_id"
             ).fetchall()
         else:
-            rows = self._conn.execute(
+            rows = self._execute(
                 f"SELECT {columns} FROM unnest(%s::text[]) WITH ORDINALITY AS w(site_id, n) "
                 f"{latest_of} ORDER BY w.n",
                 (list(site_ids),),
