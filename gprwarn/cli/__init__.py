@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "export-metrics": "gprwarn.cli.status:export_metrics",
     "report": "gprwarn.cli.report:report",
     "forget": "gprwarn.cli.store:forget",
+    "copy-store": "gprwarn.cli.store:copy_store",
     "site": "gprwarn.cli.store:site",
     "train": "gprwarn.cli.learn:train",
     "evaluate": "gprwarn.cli.learn:evaluate",

@@ -97,8 +97,9 @@ def ingest(**options: Any) -> None:
 
     Exit status: 0 every file stored or unchanged; 1 some file rejected (the
     others are stored); 2 usage error (also a --db URL of an unknown scheme,
-    or a postgresql:// URL without psycopg installed); 3 the store cannot be
-    opened or used;
+    a postgresql:// URL without psycopg installed, or a server that cannot be
+    reached or refuses the login); 3 the store answers but cannot be used, or
+    the server was lost mid-batch (the batch stops; run it again);
     4 internal error (a bug: one line, no traceback; GPRWARN_DEBUG=1 shows
     it); 130 interrupted by Ctrl-C (what was stored is reported). When
     several apply: 130, then 3, then 4, then 1.

@@ -1,4 +1,4 @@
-"""``gprwarn forget`` and ``gprwarn site``: managing and showing the sites a store holds."""
+"""``gprwarn forget``, ``gprwarn site`` and ``gprwarn copy-store``: the sites a store holds."""
 
 from __future__ import annotations
 
@@ -93,3 +93,63 @@ def site(site_id: str, db: str | None, as_json: bool) -> None:
         click.echo(json.dumps(jsonable(info), indent=2, allow_nan=False))
     else:
         click.echo("\n".join(_site_lines(info)))
+
+
+@click.command("copy-store")
+@click.argument("source")
+@click.argument("target")
+@click.option(
+    "--replace",
+    is_flag=True,
+    help="Replace the sites TARGET already holds (their epochs and file records) with "
+    "SOURCE's; without it such a TARGET is refused and nothing is copied.",
+)
+def copy_store(source: str, target: str, replace: bool) -> None:
+    """Copy every site, epoch and file record from the store SOURCE into the store TARGET.
+
+    Either may be an SQLite file (PATH, sqlite:///PATH) or a PostgreSQL
+    database (postgresql://user@host:port/dbname), in either direction. TARGET
+    is created as ingest would (an existing PostgreSQL database gets the
+    tables); its other sites are kept. The copy is one transaction on TARGET,
+    read back and compared with SOURCE before it commits: whole, or nothing.
+    Exit status: 0 copied (the counts read back are printed); 1 refused
+    (TARGET holds some of the sites: --replace) or failed, TARGET unchanged;
+    2 a store that cannot be reached or named (unknown URL scheme, no psycopg,
+    wrong host, port, database, user or password).
+    """
+    from contextlib import ExitStack
+
+    from gprwarn.exceptions import StoreConfigError
+    from gprwarn.store import open_store, store_name
+    from gprwarn.store.copy import copy_store as copy
+
+    names = (store_name(source), store_name(target))
+    with one_line_errors("copy-store"), ExitStack() as stack:
+        try:
+            if _same_store(source, target):
+                raise StoreConfigError(f"{names[0]}: SOURCE and TARGET are one store")
+            src = stack.enter_context(open_store(source, read_only=True))
+            dst = stack.enter_context(open_store(target))
+        except StoreConfigError as exc:  # what was named cannot be reached: a usage error
+            click.echo(f"gprwarn copy-store: {exc}", err=True)
+            raise SystemExit(2) from None
+        counts = copy(src, dst, replace=replace, target_name=names[1])
+    replaced = f" ({counts.replaced} replaced)" if counts.replaced else ""
+    click.echo(
+        f"copied {counts.sites} sites{replaced}, {counts.epochs} epochs and {counts.files} "
+        f"file records from {names[0]} to {names[1]} (counts read back from the target)"
+    )
+
+
+def _same_store(source: str, target: str) -> bool:
+    """True when SOURCE and TARGET name one store (one file, or one URL)."""
+    import os
+
+    from gprwarn.store import split_db
+
+    (kind_a, a), (kind_b, b) = split_db(source), split_db(target)
+    if kind_a != kind_b:
+        return False
+    if kind_a == "sqlite":
+        return os.path.realpath(a) == os.path.realpath(b)
+    return bool(a == b)

@@ -22,6 +22,7 @@ from gprwarn.store.base import (
     Assessment,
     EpochRecord,
     EpochSummary,
+    FileRecord,
     SiteRecord,
     Store,
 )
@@ -39,6 +40,7 @@ __all__ = [
     "Assessment",
     "EpochRecord",
     "EpochSummary",
+    "FileRecord",
     "SiteRecord",
     "Store",
     "StoreConfigError",

@@ -98,6 +98,16 @@ class EpochSummary:
 
 
 @dataclass(frozen=True)
+class FileRecord:
+    """An ingested file as the store remembers it: by content hash, for its site."""
+
+    file_hash: str
+    path: str
+    site_id: str
+    n_epochs: int
+
+
+@dataclass(frozen=True)
 class Assessment:
     """The warning level of one epoch and the findings that raised it, as stored."""
 
@@ -201,6 +211,10 @@ class Store(ABC):
     @abstractmethod
     def record_file(self, file_hash: str, path: str, site_id: str, n_epochs: int) -> None:
         """Remember an ingested file by content hash (inside a transaction)."""
+
+    @abstractmethod
+    def files(self, site_id: str) -> list[FileRecord]:
+        """The ingested files of a site, sorted by content hash."""
 
     @abstractmethod
     def latest(self, site_ids: Sequence[str] | None = None) -> list[EpochSummary]:

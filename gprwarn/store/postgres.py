@@ -47,6 +47,7 @@ from gprwarn.store.base import (
     Assessment,
     EpochRecord,
     EpochSummary,
+    FileRecord,
     SiteRecord,
     Store,
 )
@@ -461,6 +462,14 @@ class PostgresStore(Store):
             "n_epochs = EXCLUDED.n_epochs, ingested_at = EXCLUDED.ingested_at",
             (file_hash, path, site_id, int(n_epochs), _time.time()),
         )
+
+    def files(self, site_id: str) -> list[FileRecord]:
+        rows = self._execute(
+            "SELECT file_hash, path, site_id, n_epochs FROM files WHERE site_id = %s "
+            "ORDER BY file_hash",
+            (site_id,),
+        ).fetchall()
+        return [FileRecord(r[0], r[1], r[2], int(r[3])) for r in rows]
 
     # ------------------------------------------------------------ status
 

@@ -39,6 +39,7 @@ from gprwarn.store.base import (
     Assessment,
     EpochRecord,
     EpochSummary,
+    FileRecord,
     SiteRecord,
     Store,
 )
@@ -445,6 +446,14 @@ class SQLiteStore(Store):
             "INSERT OR REPLACE INTO files VALUES (?, ?, ?, ?, ?)",
             (file_hash, path, site_id, int(n_epochs), _time.time()),
         )
+
+    def files(self, site_id: str) -> list[FileRecord]:
+        rows = self._conn.execute(
+            "SELECT file_hash, path, site_id, n_epochs FROM files WHERE site_id = ? "
+            "ORDER BY file_hash",
+            (site_id,),
+        ).fetchall()
+        return [FileRecord(r[0], r[1], r[2], int(r[3])) for r in rows]
 
     # ------------------------------------------------------------ status
 
