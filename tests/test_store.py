@@ -275,3 +275,23 @@ def test_delete_site_takes_its_epochs_and_files_and_nothing_else(store):
     assert len(store.epochs("s2")) == 2
     if isinstance(store, SQLiteStore):
         assert store._conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+
+
+def test_bulk_reads_answer_as_the_reads_of_one_site_do(store):
+    # references, epoch_events and files: what status and copy-store read of many sites,
+    # against the one-site reads (and, for files, what was recorded).
+    with store.transaction(["a", "b", "c"]):
+        for name in ("a", "b", "c"):
+            store.put_site(_site(name))
+        store.put_epochs([_epoch("a", 1_000), _epoch("a", 2_000, event=None), _epoch("b", 1_000)])
+        store.record_file("h2", "b.nc", "b", 1)
+        store.record_file("h1", "a.nc", "a", 2)
+    names = ["c", "a", "nowhere", "b"]
+    assert store.references(names) == {
+        n: store.get_reference(n) for n in names if store.get_reference(n) is not None
+    }
+    asked = {"a": 2_000, "b": 1_000, "c": 1_000, "nowhere": 5}
+    assert store.epoch_events(asked) == {n: store.epoch_event(n, t) for n, t in asked.items()}
+    assert store.epoch_events(asked) == {"a": None, "b": 0, "c": None, "nowhere": None}
+    assert [(f.file_hash, f.path, f.n_epochs) for f in store.files("a")] == [("h1", "a.nc", 2)]
+    assert store.files("c") == []

@@ -224,15 +224,16 @@ def _status_rows(
     StoreError
         When the store cannot be opened or read.
     """
-    from gprwarn.site.status import site_status
+    from gprwarn.site.status import StatusReads, site_status
     from gprwarn.store import open_store
 
     # Read-only: a store in a directory cron's user cannot write is still read,
     # and a mistyped --db is "no such store", not an empty store.
     with open_store(db, read_only=True) as store:
         wanted = list(sites) or store.site_ids()
+        reads = StatusReads(store, wanted)  # every site's rows in three queries
         return [
-            site_status(store, s, max_age_s=max_age_s, stale_level=stale_level) for s in wanted
+            site_status(reads, s, max_age_s=max_age_s, stale_level=stale_level) for s in wanted
         ]
 
 

@@ -11,7 +11,7 @@ import csv
 import math
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any, TextIO
+from typing import Any, Protocol, TextIO
 
 from gprwarn.core import (
     SAME_BLOCKS_DROP_STD,
@@ -31,7 +31,7 @@ from gprwarn.core import (
 from gprwarn.feature_names import DISTANCE_NAMES, EXTRA_NAMES, FEATURE_NAMES
 from gprwarn.formatting import iso_time
 from gprwarn.plainfile import jsonable
-from gprwarn.store import Store
+from gprwarn.store import EpochSummary, Store
 
 #: Every key of a :func:`site_status` row, in order: each row has all of them,
 #: None where the site's state leaves one unknown (a monitoring tool's schema must
@@ -108,8 +108,47 @@ def blank_status(site_id: str | None, level: str, reason: str) -> dict[str, Any]
 FOUNDED_WITHOUT_EVENT_0 = "founded_without_event_0"
 
 
+class StatusSource(Protocol):
+    """What :func:`site_status` reads: a :class:`Store`, or :class:`StatusReads` of one."""
+
+    def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None: ...
+
+    def latest(self, site_ids: Sequence[str] | None = None) -> list[EpochSummary]: ...
+
+    def epoch_event(self, site_id: str, time_ns: int) -> int | None: ...
+
+
+class StatusReads:
+    """What :func:`site_status` reads of many sites, read from the store in three queries.
+
+    Not three per site: on a server store each is a round trip, and status
+    runs over every site on every check. Serves :func:`site_status` as the
+    store would; anything not read ahead is asked of the store.
+    """
+
+    def __init__(self, store: Store, site_ids: Sequence[str]):
+        self._store = store
+        self._references = store.references(site_ids)
+        self._latest = {s.site_id: s for s in store.latest(list(self._references))}
+        self._times = {s: int(r["time_ns"]) for s, (r, _) in self._references.items()}
+        self._events = store.epoch_events(self._times)
+
+    def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        return self._references.get(site_id)
+
+    def latest(self, site_ids: Sequence[str] | None = None) -> list[EpochSummary]:
+        if site_ids is None:
+            return self._store.latest()
+        return [self._latest[s] for s in site_ids if s in self._latest]
+
+    def epoch_event(self, site_id: str, time_ns: int) -> int | None:
+        if self._times.get(site_id) == int(time_ns):
+            return self._events[site_id]
+        return self._store.epoch_event(site_id, time_ns)
+
+
 def site_status(
-    store: Store,
+    store: StatusSource,
     site_id: str,
     *,
     max_age_s: float | None = None,

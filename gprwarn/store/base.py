@@ -13,7 +13,7 @@ This module imports only the standard library (numpy only for type checking):
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -151,6 +151,21 @@ class Store(ABC):
     def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
         """A site's ``(reference, settings)`` without its region (what status needs), or None."""
 
+    def references(
+        self, site_ids: Sequence[str]
+    ) -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
+        """:meth:`get_reference` of many sites: site -> ``(reference, settings)``, if stored.
+
+        What ``status`` reads of every site. This default asks one site at a time
+        (cheap in an embedded store); a server backend should answer in one query.
+        """
+        out = {}
+        for site_id in site_ids:
+            got = self.get_reference(site_id)
+            if got is not None:
+                out[site_id] = got
+        return out
+
     @abstractmethod
     def put_site(self, site: SiteRecord) -> None:
         """Create a site (inside a transaction); an existing site is an error."""
@@ -188,6 +203,15 @@ class Store(ABC):
             if summary.time_ns == time_ns:
                 return None if summary.event is None else int(summary.event)
         return None
+
+    def epoch_events(self, times_ns: Mapping[str, int]) -> dict[str, int | None]:
+        """:meth:`epoch_event` of one epoch per site: site -> the event at ``times_ns[site]``.
+
+        Every site of ``times_ns`` is a key (None: no event, or no such epoch).
+        This default asks one epoch at a time; a server backend should answer in
+        one query.
+        """
+        return {site_id: self.epoch_event(site_id, t) for site_id, t in times_ns.items()}
 
     @abstractmethod
     def epochs(self, site_id: str) -> list[EpochRecord]:

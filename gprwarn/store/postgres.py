@@ -38,7 +38,7 @@ import hashlib
 import json
 import time as _time
 import urllib.parse
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
@@ -352,6 +352,17 @@ class PostgresStore(Store):
         ).fetchone()
         return None if row is None else (json.loads(row[0]), json.loads(row[1]))
 
+    def references(
+        self, site_ids: Sequence[str]
+    ) -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
+        # One query for every site: status over a thousand sites must not pay a
+        # round trip to the server for each.
+        rows = self._execute(
+            "SELECT site_id, reference, settings FROM sites WHERE site_id = ANY(%s::text[])",
+            (list(site_ids),),
+        ).fetchall()
+        return {r[0]: (json.loads(r[1]), json.loads(r[2])) for r in rows}
+
     def put_site(self, site: SiteRecord) -> None:
         self._require_transaction()
         self._execute(
@@ -422,6 +433,18 @@ class PostgresStore(Store):
             (site_id, int(time_ns)),
         ).fetchone()
         return None if row is None or row[0] is None else int(row[0])
+
+    def epoch_events(self, times_ns: Mapping[str, int]) -> dict[str, int | None]:
+        sites = list(times_ns)
+        rows = self._execute(
+            "SELECT e.site_id, e.event "
+            "FROM unnest(%s::text[], %s::bigint[]) AS w(site_id, time_ns) "
+            "JOIN epochs e ON e.site_id = w.site_id AND e.time_ns = w.time_ns",
+            (sites, [int(times_ns[s]) for s in sites]),
+        ).fetchall()
+        events: dict[str, int | None] = dict.fromkeys(sites)
+        events.update({r[0]: None if r[1] is None else int(r[1]) for r in rows})
+        return events
 
     def epochs(self, site_id: str) -> list[EpochRecord]:
         rows = self._execute(
