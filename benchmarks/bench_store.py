@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import secrets
 import statistics
 import subprocess
@@ -50,16 +51,25 @@ GPRWARN = [sys.executable, "-m", "gprwarn"]
 DAY_NS = 86_400_000_000_000
 
 
-def _wall(cmd: list[str], repeat: int) -> float:
-    times = []
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _wall(cmd: list[str], repeat: int, cpu: list[float] | None = None) -> float:
+    """Median wall time of ``cmd``; its median CPU time (user + system) appended to ``cpu``."""
+    times, cpus = [], []
     for _ in range(repeat):
-        started = time.perf_counter()
+        started, used = time.perf_counter(), _children_cpu()
         done = subprocess.run(cmd, capture_output=True, text=True, check=False)
         times.append(time.perf_counter() - started)
+        cpus.append(_children_cpu() - used)
         if done.returncode not in (0, 1, 2):  # status exits with the worst level
             raise SystemExit(
                 f"{' '.join(cmd)}: exit {done.returncode}: {done.stdout}{done.stderr}"
             )
+    if cpu is not None:
+        cpu.append(statistics.median(cpus))
     return statistics.median(times)
 
 
@@ -223,11 +233,17 @@ def main() -> None:
                 f"filling {args.sites} x {args.epochs} through the store API: SQLite "
                 f"{built[0]:.1f} s, PostgreSQL {built[1]:.1f} s"
             )
-            status = [_wall([*GPRWARN, "status", "--db", db], args.repeat) for db in (lite, pg)]
+            status_cpu: list[float] = []
+            status = [
+                _wall([*GPRWARN, "status", "--db", db], args.repeat, status_cpu)
+                for db in (lite, pg)
+            ]
             bare = _wall([sys.executable, "-c", "pass"], args.repeat)
             notes.append(f"python -c pass: {bare:.3f} s")
             label = f"status, {args.sites:,} sites x {args.epochs} epochs (wall, s)"
             rows.append((label, *status, "< 0.5 s both", status[0] < 0.5, status[1] < 0.5))
+            label = "status, the same, CPU time of the process (user + system, s)"
+            rows.append((label, *status_cpu, "", True, True))
 
             # ---- ingest: 4 processes on 4 sites vs one process
             dirs = []
