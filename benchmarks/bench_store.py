@@ -44,7 +44,7 @@ from monitor_sites import site_survey
 
 from gprwarn.cli import main as gprwarn_main
 from gprwarn.site.ingest import ingest_file
-from gprwarn.store import EpochRecord, open_store
+from gprwarn.store import EpochRecord, FileRecord, open_store
 from gprwarn.survey import Survey, write_survey
 
 GPRWARN = [sys.executable, "-m", "gprwarn"]
@@ -157,8 +157,12 @@ def _filler(root: Path) -> Callable[[str, int, int], float]:
                         )
                     )
                 store.put_epochs(batch)
-                for e in range(epochs):
-                    store.record_file(f"{name}-{e}", f"/srv/gpr/{name}/{e:04d}.nc", name, 1)
+                store.record_files(
+                    [
+                        FileRecord(f"{name}-{e}", f"/srv/gpr/{name}/{e:04d}.nc", name, 1)
+                        for e in range(epochs)
+                    ]
+                )
         return time.perf_counter() - started
 
     return fill
@@ -177,9 +181,16 @@ def _histories(url: str) -> dict[str, str]:
 
 
 def _ingest_rate(db: str, dirs: list[Path], parallel: bool) -> float:
-    """Epochs per second of wall: one ``gprwarn ingest`` per directory at once, or one for all."""
-    n = sum(len(list(d.iterdir())) for d in dirs)
+    """Epochs per second of wall: one ``gprwarn ingest`` per directory at once, or one for all.
+
+    Each site is founded first, untimed, by its event-0 file (the noise band of
+    a new site costs seconds, once): the figure is the throughput of surveys
+    arriving at existing sites, start-up of the processes included.
+    """
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    founders = [str(sorted(d.iterdir())[0]) for d in dirs]
+    subprocess.run([*GPRWARN, "ingest", "--db", db, "-q", *founders], env=env, check=True)
+    n = sum(len(list(d.iterdir())) - 1 for d in dirs)
     commands = (
         [[*GPRWARN, "ingest", "--db", db, "-q", str(d)] for d in dirs]
         if parallel
@@ -197,7 +208,7 @@ def _ingest_rate(db: str, dirs: list[Path], parallel: bool) -> float:
     elapsed = time.perf_counter() - started
     with open_store(db, read_only=True) as store:
         stored = sum(len(store.summaries(s)) for s in store.site_ids())
-    assert stored == n, (stored, n)
+    assert stored == n + len(dirs), (stored, n)
     return n / elapsed
 
 
@@ -261,10 +272,10 @@ def main() -> None:
             four = [
                 _ingest_rate(db, dirs, True) for db in (str(root / "four.sqlite"), server.store())
             ]
-            n = 4 * args.files
+            n = 4 * (args.files - 1)
             rows.append(
                 (
-                    f"ingest, 1 process, 4 sites x {args.files} files (epochs/s)",
+                    f"ingest, 1 process, 4 founded sites x {args.files - 1} files (epochs/s)",
                     *one,
                     "",
                     True,

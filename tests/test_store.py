@@ -20,6 +20,7 @@ from hypothesis.extra.numpy import arrays
 from gprwarn.store import (
     Assessment,
     EpochRecord,
+    FileRecord,
     SiteRecord,
     StoreError,
     default_db_path,
@@ -285,7 +286,7 @@ def test_bulk_reads_answer_as_the_reads_of_one_site_do(store):
             store.put_site(_site(name))
         store.put_epochs([_epoch("a", 1_000), _epoch("a", 2_000, event=None), _epoch("b", 1_000)])
         store.record_file("h2", "b.nc", "b", 1)
-        store.record_file("h1", "a.nc", "a", 2)
+        store.record_files([FileRecord("h1", "a.nc", "a", 2), FileRecord("h3", "b2.nc", "b", 4)])
     names = ["c", "a", "nowhere", "b"]
     assert store.references(names) == {
         n: store.get_reference(n) for n in names if store.get_reference(n) is not None
@@ -294,4 +295,8 @@ def test_bulk_reads_answer_as_the_reads_of_one_site_do(store):
     assert store.epoch_events(asked) == {n: store.epoch_event(n, t) for n, t in asked.items()}
     assert store.epoch_events(asked) == {"a": None, "b": 0, "c": None, "nowhere": None}
     assert [(f.file_hash, f.path, f.n_epochs) for f in store.files("a")] == [("h1", "a.nc", 2)]
-    assert store.files("c") == []
+    assert store.files("b") == [
+        FileRecord("h2", "b.nc", "b", 1),
+        FileRecord("h3", "b2.nc", "b", 4),
+    ]
+    assert store.files("c") == [] and store.file_known("h3")

@@ -236,6 +236,15 @@ class Store(ABC):
     def record_file(self, file_hash: str, path: str, site_id: str, n_epochs: int) -> None:
         """Remember an ingested file by content hash (inside a transaction)."""
 
+    def record_files(self, files: Sequence[FileRecord]) -> None:
+        """:meth:`record_file` of many files (inside a transaction).
+
+        What ``copy-store`` writes. This default records one at a time; a server
+        backend should send them together.
+        """
+        for f in files:
+            self.record_file(f.file_hash, f.path, f.site_id, f.n_epochs)
+
     @abstractmethod
     def files(self, site_id: str) -> list[FileRecord]:
         """The ingested files of a site, sorted by content hash."""

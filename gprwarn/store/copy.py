@@ -118,8 +118,7 @@ def copy_store(
             files = source.files(site_id)
             target.put_site(site)
             target.put_epochs(epochs)
-            for f in files:
-                target.record_file(f.file_hash, f.path, f.site_id, f.n_epochs)
+            target.record_files(files)
             written[site_id] = (site, {e.time_ns: (e.digest, e.source) for e in epochs}, files)
             if on_site is not None:
                 on_site(site_id)

@@ -478,13 +478,18 @@ class PostgresStore(Store):
         return row.fetchone() is not None
 
     def record_file(self, file_hash: str, path: str, site_id: str, n_epochs: int) -> None:
+        self.record_files([FileRecord(file_hash, path, site_id, n_epochs)])
+
+    def record_files(self, files: Sequence[FileRecord]) -> None:
         self._require_transaction()
-        self._execute(
-            "INSERT INTO files VALUES (%s, %s, %s, %s, %s) ON CONFLICT (file_hash) DO UPDATE "
-            "SET path = EXCLUDED.path, site_id = EXCLUDED.site_id, "
-            "n_epochs = EXCLUDED.n_epochs, ingested_at = EXCLUDED.ingested_at",
-            (file_hash, path, site_id, int(n_epochs), _time.time()),
-        )
+        now = _time.time()
+        with self._conn.cursor() as cursor, self._errors():
+            cursor.executemany(
+                "INSERT INTO files VALUES (%s, %s, %s, %s, %s) ON CONFLICT (file_hash) DO UPDATE "
+                "SET path = EXCLUDED.path, site_id = EXCLUDED.site_id, "
+                "n_epochs = EXCLUDED.n_epochs, ingested_at = EXCLUDED.ingested_at",
+                [(f.file_hash, f.path, f.site_id, int(f.n_epochs), now) for f in files],
+            )
 
     def files(self, site_id: str) -> list[FileRecord]:
         rows = self._execute(
