@@ -180,8 +180,9 @@ def _histories(url: str) -> dict[str, str]:
     return out
 
 
-def _ingest_rate(db: str, dirs: list[Path], parallel: bool) -> float:
-    """Epochs per second of wall: one ``gprwarn ingest`` per directory at once, or one for all.
+def _ingest_rate(db: str, dirs: list[Path], parallel: bool) -> tuple[float, float]:
+    """Epochs per second of wall, and CPU ms per epoch (all processes, start-up included):
+    one ``gprwarn ingest`` per directory at once, or one for all.
 
     Each site is founded first, untimed, by its event-0 file (the noise band of
     a new site costs seconds, once): the figure is the throughput of surveys
@@ -196,7 +197,7 @@ def _ingest_rate(db: str, dirs: list[Path], parallel: bool) -> float:
         if parallel
         else [[*GPRWARN, "ingest", "--db", db, "-q", *map(str, dirs)]]
     )
-    started = time.perf_counter()
+    started, used = time.perf_counter(), _children_cpu()
     procs = [
         subprocess.Popen(c, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         for c in commands
@@ -205,11 +206,11 @@ def _ingest_rate(db: str, dirs: list[Path], parallel: bool) -> float:
         out, err = p.communicate()
         if p.returncode != 0:
             raise SystemExit(f"ingest failed ({p.returncode}): {out.decode()}{err.decode()}")
-    elapsed = time.perf_counter() - started
+    elapsed, cpu = time.perf_counter() - started, _children_cpu() - used
     with open_store(db, read_only=True) as store:
         stored = sum(len(store.summaries(s)) for s in store.site_ids())
     assert stored == n + len(dirs), (stored, n)
-    return n / elapsed
+    return n / elapsed, 1e3 * cpu / n
 
 
 def _fmt(value: float) -> str:
@@ -225,7 +226,7 @@ def main() -> None:
     )
     parser.add_argument("--sites", type=int, default=1000)
     parser.add_argument("--epochs", type=int, default=100)
-    parser.add_argument("--files", type=int, default=40, help="One-epoch files per ingest site.")
+    parser.add_argument("--files", type=int, default=200, help="One-epoch files per ingest site.")
     parser.add_argument("--copy-sites", type=int, default=100)
     parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args()
@@ -266,12 +267,13 @@ def main() -> None:
                 for i in range(args.files):
                     write_survey(_one_epoch(survey, i), d / f"{i:04d}.nc")
                 dirs.append(d)
-            one = [
+            one_run = [
                 _ingest_rate(db, dirs, False) for db in (str(root / "one.sqlite"), server.store())
             ]
-            four = [
+            four_run = [
                 _ingest_rate(db, dirs, True) for db in (str(root / "four.sqlite"), server.store())
             ]
+            one, four = [r[0] for r in one_run], [r[0] for r in four_run]
             n = 4 * (args.files - 1)
             rows.append(
                 (
@@ -285,6 +287,9 @@ def main() -> None:
             rows.append(
                 (f"ingest, 4 processes, 1 site each, {n} files (epochs/s)", *four, "", True, True)
             )
+            for label, run in (("1 process", one_run), ("4 processes", four_run)):
+                cpu = [r[1] for r in run]
+                rows.append((f"ingest, {label}, CPU ms an epoch", *cpu, "", True, True))
             speedup = [four[i] / one[i] for i in range(2)]
             rows.append(
                 (
