@@ -13,7 +13,7 @@ This module imports only the standard library (numpy only for type checking):
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -98,6 +98,16 @@ class EpochSummary:
 
 
 @dataclass(frozen=True)
+class FileRecord:
+    """An ingested file as the store remembers it: by content hash, for its site."""
+
+    file_hash: str
+    path: str
+    site_id: str
+    n_epochs: int
+
+
+@dataclass(frozen=True)
 class Assessment:
     """The warning level of one epoch and the findings that raised it, as stored."""
 
@@ -141,6 +151,21 @@ class Store(ABC):
     def get_reference(self, site_id: str) -> tuple[dict[str, Any], dict[str, Any]] | None:
         """A site's ``(reference, settings)`` without its region (what status needs), or None."""
 
+    def references(
+        self, site_ids: Sequence[str]
+    ) -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
+        """:meth:`get_reference` of many sites: site -> ``(reference, settings)``, if stored.
+
+        What ``status`` reads of every site. This default asks one site at a time
+        (cheap in an embedded store); a server backend should answer in one query.
+        """
+        out = {}
+        for site_id in site_ids:
+            got = self.get_reference(site_id)
+            if got is not None:
+                out[site_id] = got
+        return out
+
     @abstractmethod
     def put_site(self, site: SiteRecord) -> None:
         """Create a site (inside a transaction); an existing site is an error."""
@@ -179,6 +204,15 @@ class Store(ABC):
                 return None if summary.event is None else int(summary.event)
         return None
 
+    def epoch_events(self, times_ns: Mapping[str, int]) -> dict[str, int | None]:
+        """:meth:`epoch_event` of one epoch per site: site -> the event at ``times_ns[site]``.
+
+        Every site of ``times_ns`` is a key (None: no event, or no such epoch).
+        This default asks one epoch at a time; a server backend should answer in
+        one query.
+        """
+        return {site_id: self.epoch_event(site_id, t) for site_id, t in times_ns.items()}
+
     @abstractmethod
     def epochs(self, site_id: str) -> list[EpochRecord]:
         """A site's epochs in time order, in full (positions and diagrams)."""
@@ -201,6 +235,19 @@ class Store(ABC):
     @abstractmethod
     def record_file(self, file_hash: str, path: str, site_id: str, n_epochs: int) -> None:
         """Remember an ingested file by content hash (inside a transaction)."""
+
+    def record_files(self, files: Sequence[FileRecord]) -> None:
+        """:meth:`record_file` of many files (inside a transaction).
+
+        What ``copy-store`` writes. This default records one at a time; a server
+        backend should send them together.
+        """
+        for f in files:
+            self.record_file(f.file_hash, f.path, f.site_id, f.n_epochs)
+
+    @abstractmethod
+    def files(self, site_id: str) -> list[FileRecord]:
+        """The ingested files of a site, sorted by content hash."""
 
     @abstractmethod
     def latest(self, site_ids: Sequence[str] | None = None) -> list[EpochSummary]:
