@@ -1,6 +1,7 @@
 """User-facing speed of the monitoring core: status, one epoch's ingest, a batch of files.
 
-Run: ``python benchmarks/bench_ingest.py [--files 1000] [--repeat 5]``. Prints one
+Run: ``python benchmarks/bench_ingest.py [--files 1000] [--repeat 5] [--epoch-only]``
+(``--epoch-only``: the one-epoch rows alone, tracked and untracked). Prints one
 table; every row sets our figure beside a reference measured in the same run
 and gives the ratio:
 
@@ -13,6 +14,9 @@ and gives the ratio:
   existing site, in-process (start-up excluded), against the same epoch with
   dense ripser on the full distance matrix in place of our barcodes (the naive
   reference; its answer is identical for 42 blocks, checked below).
+- one untracked epoch: the same, from files without block identities
+  (``block_tracking = "none"``, slots shuffled by ``synth.untracked``), against
+  the tracked epoch's figure of the same run.
 - batch: 1,000 one-epoch files (10 sites x 100 epochs) with ``--jobs 2``
   against ``--jobs 1``, and the re-run of the same batch, where every file is
   recognised by its hash and nothing is recomputed.
@@ -41,6 +45,7 @@ from gprwarn.core import WarningSettings
 from gprwarn.site.ingest import ingest_file, ingest_paths
 from gprwarn.store import EpochRecord, open_store
 from gprwarn.survey import Survey, write_survey
+from synth.untracked import without_identities
 
 
 def _wall(cmd: list[str], repeat: int, env: dict | None = None) -> float:
@@ -116,26 +121,38 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--files", type=int, default=1000)
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument(
+        "--epoch-only", action="store_true", help="only the one-epoch rows (tracked, untracked)"
+    )
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
 
         # ---- status
-        db = _status_store(root, 100, 100)
-        gprwarn = [sys.executable, "-m", "gprwarn"]
-        status = _wall([*gprwarn, "status", "--db", str(db)], args.repeat)
-        bare = _wall([sys.executable, "-c", "pass"], args.repeat)
-        version = _wall([*gprwarn, "--version"], args.repeat)
-        rows.append(
-            ("status, 100 sites x 100 epochs (wall, s)", status, "python -c pass", bare, "< 0.5")
-        )
-        rows.append(("status (wall, s)", status, "gprwarn --version", version, "< 0.5"))
-        metrics = _wall([*gprwarn, "status", "--openmetrics", "--db", str(db)], args.repeat)
-        rows.append(("status --openmetrics (wall, s)", metrics, "gprwarn status", status, "< 0.5"))
-        prom = root / "gprwarn.prom"
-        export = _wall([*gprwarn, "export-metrics", "--db", str(db), str(prom)], args.repeat)
-        rows.append(("export-metrics (wall, s)", export, "gprwarn status", status, "< 0.5"))
+        if not args.epoch_only:
+            db = _status_store(root, 100, 100)
+            gprwarn = [sys.executable, "-m", "gprwarn"]
+            status = _wall([*gprwarn, "status", "--db", str(db)], args.repeat)
+            bare = _wall([sys.executable, "-c", "pass"], args.repeat)
+            version = _wall([*gprwarn, "--version"], args.repeat)
+            rows.append(
+                (
+                    "status, 100 sites x 100 epochs (wall, s)",
+                    status,
+                    "python -c pass",
+                    bare,
+                    "< 0.5",
+                )
+            )
+            rows.append(("status (wall, s)", status, "gprwarn --version", version, "< 0.5"))
+            metrics = _wall([*gprwarn, "status", "--openmetrics", "--db", str(db)], args.repeat)
+            rows.append(
+                ("status --openmetrics (wall, s)", metrics, "gprwarn status", status, "< 0.5")
+            )
+            prom = root / "gprwarn.prom"
+            export = _wall([*gprwarn, "export-metrics", "--db", str(db), str(prom)], args.repeat)
+            rows.append(("export-metrics (wall, s)", export, "gprwarn status", status, "< 0.5"))
 
         # ---- one epoch into an existing site, in-process
         # What `gprwarn ingest` gives a new site: the rules and the shipped model.
@@ -147,7 +164,14 @@ def main() -> None:
             for i in range(n_one + 1)
         ]
 
-        def timed(db_name: str) -> tuple[float, float]:
+        untracked_files = [
+            write_survey(
+                without_identities(_one_epoch(survey, i), seed=i), root / "u" / f"{i:03d}.nc"
+            )
+            for i in range(n_one + 1)
+        ]
+
+        def timed(db_name: str, files: list[Path] = files) -> tuple[float, float]:
             with open_store(root / db_name) as store:
                 ingest_file(store, files[0], settings=settings)  # creates the site
                 ingest_file(store, files[1], settings=settings)  # warms imports and caches
@@ -177,6 +201,15 @@ def main() -> None:
         rows.append((label, 1e3 * ours[0], "dense ripser", 1e3 * dense[0], "< 20"))
         label = "ingest one 42-block epoch, CPU time (ms)"
         rows.append((label, 1e3 * ours[1], "dense ripser", 1e3 * dense[1], "< 20"))
+        # Untracked: the region chosen again among all the epoch's blocks, no movement.
+        loose = timed("untracked.sqlite", untracked_files)
+        label = "ingest one untracked 42-block epoch, wall (ms)"
+        rows.append((label, 1e3 * loose[0], "tracked epoch", 1e3 * ours[0], "< 20"))
+        label = "ingest one untracked 42-block epoch, CPU time (ms)"
+        rows.append((label, 1e3 * loose[1], "tracked epoch", 1e3 * ours[1], "< 20"))
+        if args.epoch_only:
+            _print(rows)
+            return
 
         # ---- a batch of files
         per_site = args.files // 10
@@ -209,6 +242,10 @@ def main() -> None:
             ("re-run, unchanged files skipped by hash (files/s)", rerun, "first --jobs 1", one, "")
         )
 
+    _print(rows)
+
+
+def _print(rows: list[tuple[str, float, str, float, str]]) -> None:
     load = os.getloadavg()
     print(
         f"bench_ingest: {time.strftime('%Y-%m-%d %H:%M:%S')}, load average "

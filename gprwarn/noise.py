@@ -9,6 +9,7 @@ the rules only read it.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -80,6 +81,13 @@ def estimate_noise_band(
         Number of perturbations; the seed is fixed, so the band is reproducible.
     """
     drops, counts = _noise_samples(cloud, sigma, samples, seed)
+    return _band(drops, counts, sigma, band_z)
+
+
+def _band(
+    drops: npt.NDArray[np.float64], counts: npt.NDArray[np.float64], sigma: float, band_z: float
+) -> NoiseBand:
+    samples = len(drops)
     mean, std = float(drops.mean()), float(drops.std(ddof=1)) if samples > 1 else 0.0
     count_mean = float(counts.mean())
     count_std = float(counts.std(ddof=1)) if samples > 1 else 0.0
@@ -94,3 +102,52 @@ def estimate_noise_band(
         count_high=max(count_mean + band_z * count_std, float(counts.max())),
         samples=int(samples),
     )
+
+
+def hole_death(cloud: npt.NDArray[np.float64]) -> tuple[float, float]:
+    """The longest H1 bar's death and the number of H1 bars of ``cloud`` (0, 0 without a bar)."""
+    f = features(barcodes(cloud, maxdim=1))
+    length = f["h1_longest_length"]
+    if not math.isfinite(length):
+        return 0.0, float(f["h1_count"])
+    return float(f["h1_longest_birth"] + length), float(f["h1_count"])
+
+
+def estimate_untracked_band(
+    positions: npt.NDArray[np.float64],
+    region_of: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
+    sigma: float,
+    *,
+    band_z: float = 4.0,
+    samples: int = 64,
+    seed: int = 0,
+) -> NoiseBand:
+    """The noise band of an untracked site: its region chosen again in every perturbed copy.
+
+    As :func:`estimate_noise_band`, with two differences that follow from
+    having no block identities. Every detected block of the reference epoch
+    is perturbed (not only the region's), and each perturbed copy's region
+    is chosen again by ``region_of``, the choice ingest makes of every
+    epoch's region: a block near the region's edge that noise moves in or
+    out is in the band. The measure is the one an untracked site's drop is
+    read on, the longest H1 bar's death (:func:`gprwarn.core.hole_measure`).
+
+    Parameters
+    ----------
+    positions
+        The reference epoch's slots, shape (blocks, dims), NaN rows empty.
+    region_of
+        An epoch's detected blocks -> its region.
+    sigma
+        The reference's position uncertainty (m).
+    """
+    detected = positions[np.isfinite(positions).all(axis=1)]
+    death, _ = hole_death(region_of(detected))
+    rng = np.random.default_rng(seed)
+    drops = np.empty(samples)
+    counts = np.empty(samples)
+    for j in range(samples):
+        noisy = detected + rng.normal(0.0, math.sqrt(2.0) * sigma, size=detected.shape)
+        value, counts[j] = hole_death(region_of(noisy))
+        drops[j] = (death - value) / death
+    return _band(drops, counts, sigma, band_z)

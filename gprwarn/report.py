@@ -46,6 +46,7 @@ from gprwarn.core import (
     Reference,
     WarningSettings,
     drop_band,
+    hole_measure,
     observe,
     reference_length,
 )
@@ -318,6 +319,16 @@ def _draw_forecast(ax: Any, forecast: ForecastOverlay, last_x: float, last_value
     )
 
 
+def _region_text(site: Any, reference: Reference) -> str:
+    """What the report says of a site's region; an untracked site says it is untracked."""
+    if reference.tracked:
+        return f"region of {len(site.region_ids)} blocks"
+    return (
+        f"untracked blocks (block_tracking = none): the {reference.n_region} blocks nearest "
+        "the opening, chosen again in every epoch; no movement key, the rules alone"
+    )
+
+
 def plot_longest_h1(
     records: Sequence[EpochRecord],
     reference: Reference,
@@ -337,11 +348,14 @@ def plot_longest_h1(
     bands = [drop_band(reference, obs) for obs in observations]
     judged = [usable(r.findings, b) for r, b in zip(records, bands, strict=True)]
     nan = float("nan")
+    # An untracked site is measured by the longest bar's death (docs/TOPOLOGY.md).
+    measure = (
+        (lambda r: r.features.get("h1_longest_length", nan))
+        if reference.tracked
+        else (lambda r: hole_measure(reference, r.features))
+    )
     lengths = np.array(
-        [
-            r.features.get("h1_longest_length", nan) if ok else nan
-            for r, ok in zip(records, judged, strict=True)
-        ],
+        [measure(r) if ok else nan for r, ok in zip(records, judged, strict=True)],
         dtype=np.float64,
     )
     # Per epoch: the reference on that epoch's detected blocks, as the rules compare.
@@ -394,7 +408,7 @@ def plot_longest_h1(
     _headroom(ax, *extent)
     _label_level_changes(ax, x, records)
     _time_axis(ax, edges)
-    ax.set_ylabel("longest H1 bar (m)")
+    ax.set_ylabel("longest H1 bar (m)" if reference.tracked else "longest H1 bar's death (m)")
     ax.grid(alpha=0.3)
     fig.legend(loc="outside lower center", ncol=5, fontsize=8, frameon=False)
     return _save(fig, path)
@@ -685,7 +699,7 @@ def make_report(
         "<section><h2>Barcodes: the reference, each level change, the latest</h2>"
         f'<div class="barcodes">{figures}</div></section>'
         f"<footer>generated {e(iso_time(int(now_s) * 1_000_000_000))} by gprwarn {e(__version__)} "
-        f"from the store alone; region of {len(site.region_ids)} blocks, "
+        f"from the store alone; {e(_region_text(site, reference))}, "
         f"reference epoch {e(iso_time(site.reference_ns))}</footer>"
     )
     index = out / "index.html"

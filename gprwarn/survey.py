@@ -71,6 +71,11 @@ _FORBIDDEN_SITE_ID_TEXT = "'|', '=', a line break or another control character"
 PLAUSIBLE_SPACING_M = (0.05, 50.0)
 PLAUSIBLE_OPENING_M = (0.5, 200.0)
 
+#: Values of the ``block_tracking`` global attribute: ``"tracked"`` (the default, when
+#: the attribute is absent) keeps a block's id from epoch to epoch; under ``"none"`` a
+#: block column is only a slot of its epoch (docs/SURVEY_FORMAT.md).
+BLOCK_TRACKING = ("tracked", "none")
+
 
 @dataclass(frozen=True)
 class Violation:
@@ -126,6 +131,9 @@ class Survey:
         name -> array whose first axis is time.
     attrs
         Any other global attributes, passed through.
+    block_tracking
+        One of :data:`BLOCK_TRACKING`: ``"tracked"``, a column is one block in
+        every epoch; ``"none"``, a column is only a slot of each epoch.
     """
 
     site_id: str
@@ -138,8 +146,14 @@ class Survey:
     opening: Opening | None = None
     truth: dict[str, npt.NDArray[Any]] = field(default_factory=dict)
     attrs: dict[str, Any] = field(default_factory=dict)
+    block_tracking: str = "tracked"
 
     def __post_init__(self) -> None:
+        if self.block_tracking not in BLOCK_TRACKING:
+            raise ValueError(
+                f"block_tracking must be one of {', '.join(BLOCK_TRACKING)}, "
+                f"got {self.block_tracking!r}"
+            )
         n_epochs, n_blocks = len(self.times), len(self.block_ids)
         if self.positions.ndim != 3 or self.positions.shape[:2] != (n_epochs, n_blocks):
             raise ValueError(
@@ -148,6 +162,11 @@ class Survey:
             )
         if self.positions.shape[2] not in (2, 3):
             raise ValueError(f"positions must have 2 or 3 dims, got {self.positions.shape[2]}")
+
+    @property
+    def tracked(self) -> bool:
+        """Whether a block keeps its column from epoch to epoch."""
+        return self.block_tracking == "tracked"
 
     @property
     def n_epochs(self) -> int:
@@ -360,6 +379,14 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
     if any(present) and not all(present):
         breach("tunnel_*", f"give all of {', '.join(OPENING_ATTRS)} or none")
 
+    block_tracking = ds.attrs.get("block_tracking", "tracked")
+    if block_tracking not in BLOCK_TRACKING:
+        breach(
+            "block_tracking",
+            f"global attribute must be one of {', '.join(repr(v) for v in BLOCK_TRACKING)} "
+            f"(absent: 'tracked'), got {block_tracking!r}",
+        )
+
     if problems:
         raise SurveyError(problems)
 
@@ -371,6 +398,7 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
         "Conventions",
         "featureType",
         "gprwarn_format_version",
+        "block_tracking",
         *OPENING_ATTRS,
     }
     attrs = {k: v for k, v in ds.attrs.items() if k not in known}
@@ -385,6 +413,7 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
         opening=opening,
         truth=truth,
         attrs=attrs,
+        block_tracking=str(block_tracking),
     )
 
 
@@ -635,6 +664,8 @@ def write_survey(survey: Survey, path: str | os.PathLike[str], *, classic: bool 
         "gprwarn_format_version": FORMAT_VERSION,
         "site_id": survey.site_id,
     }
+    if not survey.tracked:
+        attrs["block_tracking"] = survey.block_tracking
     if survey.position_sigma is not None:
         attrs["position_sigma"] = float(survey.position_sigma)
     if survey.opening is not None:

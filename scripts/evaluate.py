@@ -38,6 +38,14 @@ CROWN_LIMIT = 1.0
 #: Frame-error campaign: seed of the errors (one stream per file, from its name).
 FRAME_SEED = 14
 
+#: Untracked copies of the held-out files (issue #20): seed of the slot shuffles.
+UNTRACKED_SEED = 20
+#: Issue #20's targets: quiet epochs alarmed, collapse-imminent epochs CRITICAL, and how
+#: far the mean lead to the first alarm may fall behind the tracked topology key's.
+TARGET_UNTRACKED_QUIET_ALARMS = 0
+TARGET_UNTRACKED_CRITICAL = 0.90
+TARGET_UNTRACKED_LEAD_GAP = 0.5
+
 #: The issue's targets.
 TARGET_DETECTION = 0.95
 TARGET_FALSE_ALARM = 0.01
@@ -313,6 +321,124 @@ def frame_error_files(campaign: Path, out: Path) -> list[str]:
             write_survey(erred, target)
         files.append(str(target))
     return files
+
+
+def untracked_files(campaign: Path, out: Path) -> list[str]:
+    """The campaign's files without block identities (synth.untracked), written into ``out``."""
+    import zlib
+
+    from gprwarn.survey import read_survey, write_survey
+    from synth.untracked import without_identities
+
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for path in sorted(campaign.glob("*.nc")):
+        target = out / path.name
+        if not target.exists():
+            seed = UNTRACKED_SEED + zlib.crc32(path.stem.encode())
+            write_survey(without_identities(read_survey(path), seed), target)
+        files.append(str(target))
+    return files
+
+
+def untracked_score(sequences: list) -> object:
+    """The score of the rules alone (what an untracked site is warned by) on untracked sites."""
+    from gprwarn.learn import evaluate as ev
+    from gprwarn.learn import labels
+
+    def truth(s: object, of: object) -> object:
+        return of(  # type: ignore[operator]
+            s.truth,  # type: ignore[attr-defined]
+            opening_height=s.opening_height,  # type: ignore[attr-defined]
+            reference=s.reference_index,  # type: ignore[attr-defined]
+            source=s.source,  # type: ignore[attr-defined]
+        )
+
+    states = [truth(s, labels.states_from_truth) for s in sequences]
+    collapses = [truth(s, labels.collapse_from_truth) for s in sequences]
+    levels = [ev.rules_levels(s) for s in sequences]
+    return ev.score("untracked rules", levels, states, sequences, collapses)
+
+
+def untracked_text(tracked: object, untracked: object, seconds: float) -> list[str]:
+    """Tracked against untracked, side by side, and issue #20's targets in sentences."""
+    s = tracked.scores  # type: ignore[attr-defined]
+    u = untracked
+    topo, shipped, disp = s["rules_and_model"], s["two_key"], s["displacement"]
+
+    def quiet(m: object) -> str:
+        rate = m.quiet_false_alarm  # type: ignore[attr-defined]
+        n = m.quiet_epochs  # type: ignore[attr-defined]
+        return f"{round(rate * n) if math.isfinite(rate) else 0} of {n}"
+
+    def lead(m: object) -> str:
+        return f"{_fmt(m.mean_lead('alarm'))} (missed {m.missed('alarm')})"  # type: ignore[attr-defined]
+
+    def crit(m: object) -> str:
+        return f"{100 * m.imminent_critical:.1f} %"  # type: ignore[attr-defined]
+
+    rows = [
+        ("tracked: topology key (rules and model)", quiet(topo), crit(topo), lead(topo)),
+        ("tracked: two keys, as shipped", quiet(shipped), crit(shipped), lead(shipped)),
+        ("tracked: displacement alarm", quiet(disp), crit(disp), lead(disp)),
+        ("untracked: rules alone, as shipped", quiet(u), crit(u), lead(u)),
+        ("untracked: displacement alarm", "not applicable", "not applicable", "not applicable"),
+        ("untracked: movement key", "not applicable", "not applicable", "not applicable"),
+    ]
+    fa = u.quiet_false_alarm  # type: ignore[attr-defined]
+    alarms = round(fa * u.quiet_epochs) if math.isfinite(fa) else 0  # type: ignore[attr-defined]
+    gap = u.mean_lead("alarm") - topo.mean_lead("alarm")  # type: ignore[attr-defined]
+    rate = u.imminent_critical  # type: ignore[attr-defined]
+    met = {True: "met", False: "not met"}
+    return [
+        markdown_table(
+            (
+                "method",
+                "quiet epochs alarmed",
+                "collapse-imminent epochs CRITICAL",
+                "mean lead to the first alarm, epochs",
+            ),
+            rows,
+        ),
+        "",
+        f"- Untracked, quiet epochs alarmed: {alarms} of {u.quiet_epochs} (target "  # type: ignore[attr-defined]
+        f"{TARGET_UNTRACKED_QUIET_ALARMS}): "
+        f"**{met[alarms <= TARGET_UNTRACKED_QUIET_ALARMS]}**.",
+        f"- Untracked, collapse-imminent epochs CRITICAL: {100 * rate:.1f} % (target >= "
+        f"{100 * TARGET_UNTRACKED_CRITICAL:.0f} %): "
+        f"**{met[rate >= TARGET_UNTRACKED_CRITICAL]}**.",
+        f"- Untracked mean lead to the first alarm minus the tracked topology key's: "
+        f"{_fmt(gap)} epochs (target within {TARGET_UNTRACKED_LEAD_GAP:g}): "
+        f"**{met[math.isfinite(gap) and abs(gap) <= TARGET_UNTRACKED_LEAD_GAP]}**.",
+        f"- Untracked copies made and scored in {seconds:.0f} s.",
+    ]
+
+
+def untracked_section(campaign: Path, tracked: object, jobs: int) -> list[str]:
+    """Issue #20's section: the held-out files without block identities, against tracked."""
+    from gprwarn.learn.dataset import load_sequences
+
+    started = time.perf_counter()
+    out = campaign.parent / "test-untracked"
+    sequences = load_sequences(untracked_files(campaign, out), jobs=jobs)
+    score = untracked_score(sequences)
+    seconds = time.perf_counter() - started
+    return [
+        "## Without block identities",
+        "",
+        "The same held-out files with every block identity removed "
+        '(`synth.untracked.without_identities`: `block_tracking = "none"`, each epoch\'s '
+        "detected blocks dealt into slots in an order drawn afresh), kept in "
+        "`build/campaigns/test-untracked`. Such a site's region is the blocks nearest the "
+        "opening chosen again in every epoch, its hole measured by the longest H1 bar's "
+        'death, its noise band estimated for that choice (docs/TOPOLOGY.md, "Untracked '
+        'sites"); it has no movement key and no learned model (trained on tracked regions): '
+        "the noise-band rules alone warn it, with the shipped settings, nothing fitted. "
+        "A displacement alarm needs every block matched from survey to survey: it cannot "
+        "run on these files.",
+        "",
+        *untracked_text(tracked, score, seconds),
+    ]
 
 
 def frame_error_table(ev: object, framed: object, framed_sequences: list) -> list[str]:
@@ -823,6 +949,8 @@ def main() -> None:
         "no registration (a barcode does not change under rigid motion).",
         "",
         *frame_error_table(result, framed, framed_sequences),
+        "",
+        *untracked_section(args.campaign, result, args.jobs),
         "",
         "## Against the targets",
         "",

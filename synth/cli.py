@@ -56,6 +56,12 @@ def _on_terminal() -> bool:
 @click.option("--missing", type=click.FloatRange(0, 1, max_open=True), default=0.0)
 @click.option("--particle-radius", type=click.FloatRange(min=0, min_open=True), default=None)
 @click.option("--site-id", default="synth", show_default=True)
+@click.option(
+    "--untracked",
+    is_flag=True,
+    help="Drop the block identities (block_tracking = none): each epoch's blocks "
+    "dealt into slots in an order drawn afresh from --seed.",
+)
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True)
 def blast(
     preset_name: str,
@@ -68,6 +74,7 @@ def blast(
     missing: float,
     particle_radius: float | None,
     site_id: str,
+    untracked: bool,
     out: Path,
 ) -> None:
     """Simulate a blast sequence (or a quiet site) and write it as a survey file."""
@@ -121,6 +128,11 @@ def blast(
         raise click.ClickException(f"{exc}; nothing written to {out}") from None
     from synth.output import write
 
+    if untracked:
+        from synth.untracked import without_identities
+
+        # Its own stream: the shuffles never change the rock or its noise.
+        survey = without_identities(survey, seed=seed)
     write(survey, out)
     click.echo(f"wrote {out} ({survey.n_epochs} epochs, {survey.n_blocks} blocks)")
 

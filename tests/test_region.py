@@ -129,3 +129,33 @@ def test_region_cloud_accounts_for_every_region_block(seed: int, k: int, drop: i
 def test_bad_input_is_refused(call, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         call()
+
+
+# ---------------------------------------------------------------- untracked (issue 20)
+
+
+def test_nearest_blocks_against_brute_force() -> None:
+    from gprwarn.topology import nearest_blocks
+
+    blocks, _ = mosaic(seed=3)
+    blocks[::9] = np.nan  # empty slots are never chosen
+    centre = np.array([0.7, 1.1])
+    got = nearest_blocks(blocks, centre, k=42)
+    detected = [p for p in blocks if np.isfinite(p).all()]
+    expected = sorted(detected, key=lambda p: float(np.hypot(*(p - centre))))[:42]
+    assert np.array_equal(got, np.array(expected))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 60))
+def test_nearest_blocks_do_not_depend_on_the_slots(seed: int, k: int) -> None:
+    from gprwarn.topology import nearest_blocks
+
+    blocks, _ = mosaic(seed=seed % 7)
+    rng = np.random.default_rng(seed)
+    blocks[rng.random(len(blocks)) < 0.1] = np.nan
+    # Exact ties in distance too: a mirrored pair of blocks sits at one radius.
+    blocks[0], blocks[1] = [12.0, 3.0], [-12.0, 3.0]
+    centre = np.array([0.0, 3.0])
+    shuffled = blocks[rng.permutation(len(blocks))]
+    assert np.array_equal(nearest_blocks(blocks, centre, k), nearest_blocks(shuffled, centre, k))

@@ -510,3 +510,46 @@ def test_what_cf_1_8_cannot_hold_is_found(tmp_path):
     assert cf_findings(path)["high"] == [
         "§2.2 Data Types: The variable block_id failed because the datatype is int64"
     ]
+
+
+# ---------------------------------------------------------------- issue 20: untracked blocks
+
+
+def _with_attr(path: Path, name: str, value: object) -> Path:
+    import netCDF4
+
+    with netCDF4.Dataset(path, "a") as ds:
+        ds.setncattr(name, value)
+    return path
+
+
+def test_block_tracking_is_tracked_when_absent(tmp_path):
+    survey = read_survey(write_survey(_plain(), tmp_path / "s.nc"))
+    assert survey.block_tracking == "tracked" and survey.tracked
+    assert "block_tracking" not in survey.attrs
+
+
+def test_untracked_round_trip_with_epochs_of_different_sizes(tmp_path):
+    positions = _plain().positions.copy()
+    positions[1, 4:] = np.nan  # the second epoch holds fewer blocks: NaN slots
+    path = write_survey(_plain(positions=positions, block_tracking="none"), tmp_path / "s.nc")
+    back = read_survey(path)
+    assert back.block_tracking == "none" and not back.tracked
+    assert np.isnan(back.positions[1, 4:]).all() and np.isfinite(back.positions[1, :4]).all()
+    assert validate_survey(path) == []
+
+
+@pytest.mark.parametrize("value", ["None", "untracked", "", 0])
+def test_another_block_tracking_is_a_breach_naming_file_attribute_and_rule(tmp_path, value):
+    path = _with_attr(write_survey(_plain(), tmp_path / "s.nc"), "block_tracking", value)
+    (violation,) = validate_survey(path)
+    assert violation.file == str(path) and violation.variable == "block_tracking"
+    assert "'tracked', 'none'" in violation.rule and repr(value) in violation.rule
+    result = CliRunner().invoke(main, ["validate", str(path)])
+    assert result.exit_code == 1
+    assert f"INVALID {path}: block_tracking: " in result.output
+
+
+def test_a_survey_refuses_an_unknown_tracking():
+    with pytest.raises(ValueError, match="block_tracking"):
+        _plain(block_tracking="sometimes")

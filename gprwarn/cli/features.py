@@ -66,10 +66,15 @@ def _print_tables(result: dict[str, Any]) -> None:
     th = result["thresholds"]
     out = sys.stdout
     out.write(f"{result['file']}  site {result['site_id']}\n")
-    out.write(
-        f"region: {len(region['block_ids'])} blocks nearest ({centre}), "
-        f"chosen on epoch {region['reference_epoch']} ({ref['time']})\n"
-    )
+    if result["block_tracking"] == "none":
+        out.write(
+            f"region: untracked blocks, the {region['k']} nearest ({centre}) in every epoch\n"
+        )
+    else:
+        out.write(
+            f"region: {len(region['block_ids'])} blocks nearest ({centre}), "
+            f"chosen on epoch {region['reference_epoch']} ({ref['time']})\n"
+        )
     out.write(
         f"thresholds (m): spacing {th['spacing']:.4g}, long_threshold {th['long_threshold']:.4g}, "
         f"filter_value {th['filter_value']:.4g}\n"

@@ -72,11 +72,15 @@ def _status_line(s: dict[str, Any]) -> str:
         return _one_line(f"{s['level']} {s['site_id']}: {s['reason']}")
     band = _fmt(s["noise_band_high"], ".2%")
     event = "" if s["event"] is None else f" (event {s['event']})"
+    # An untracked site's drop is of the longest bar's death (docs/TOPOLOGY.md).
+    measure = " (drop of its death)" if s["block_tracking"] == "none" else ""
+    untracked = ", untracked" if s["block_tracking"] == "none" else ""
     return _one_line(
-        f"{s['level']} {s['site_id']}: epoch {s['latest_epoch']}{event}, longest H1 bar "
+        f"{s['level']} {s['site_id']}{untracked}: epoch {s['latest_epoch']}{event}, "
+        "longest H1 bar "
         f"{_fmt(s['h1_longest_length'], '.3f')}{_metres(s['h1_longest_length'])} "
         f"(reference {_fmt(s['reference_h1_longest_length'], '.3f')}"
-        f"{_metres(s['reference_h1_longest_length'])}), "
+        f"{_metres(s['reference_h1_longest_length'])}){measure}, "
         f"drop {_fmt(s['relative_drop'], '.2%')} (noise band {band}), "
         f"{_fmt(s['h1_count'], 'd', '?')} H1 bars: {s['reason']}"
     )

@@ -58,7 +58,12 @@ def _site_lines(info: dict[str, Any]) -> list[str]:
         f"reference epoch: {info['reference_epoch']}",
         f"reference longest H1 bar: {info['reference_h1_longest_length']:.3f} m, "
         f"{info['reference_h1_count']} H1 bars",
-        f"region: {info['region_blocks']} blocks (region size {info['region_size']})",
+        f"region: {info['region_blocks']} blocks (region size {info['region_size']})"
+        + (
+            ", untracked: the nearest the opening in every epoch"
+            if info["block_tracking"] == "none"
+            else ""
+        ),
         f"noise band: {band_text}",
     ]
     lines += [f"{name}: {value}" for name, value in info["warning"].items()]

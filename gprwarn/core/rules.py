@@ -323,7 +323,8 @@ class MovementRule(Rule):
     Never CRITICAL: amber means "look closer, survey more often"; red is the
     topology's key. UNKNOWN, with the reason, where the epoch could not be
     registered or has no uncertainty; nothing at all for an epoch stored before
-    the movement channel existed.
+    the movement channel existed. Off on an untracked site (no block can be
+    followed), with an OK note that says so on every epoch.
     """
 
     convergence_z: float = CONVERGENCE_Z
@@ -336,6 +337,10 @@ class MovementRule(Rule):
     def evaluate(
         self, reference: Reference, history: Sequence[Observation], index: int
     ) -> Finding | None:
+        if not reference.tracked:
+            # Not UNKNOWN: nothing is wrong with an untracked survey, its topology
+            # is watched in full; the note says which key is off and why.
+            return Finding(self.name, Level.OK, UNTRACKED_MOVEMENT)
         f = history[index].movement
         if "move_unusable" not in f:
             return None
@@ -361,6 +366,13 @@ class MovementRule(Rule):
             f"(noise alone: {limit:.1f})"
         )
         return Finding(self.name, Level.WARNING, reason, max_z, limit)
+
+
+#: Why an untracked site has no movement key.
+UNTRACKED_MOVEMENT = (
+    "off: the blocks are untracked (block_tracking = none), so no block can be followed "
+    "from survey to survey and no displacement measured; the topology key alone warns"
+)
 
 
 RuleFactory = Callable[[WarningSettings], "Rule | None"]

@@ -86,6 +86,28 @@ class Reference:
     anchor_ids: list[int] | None = None
     anchor_positions: list[list[float]] | None = None
     center: list[float] | None = None
+    #: The survey's ``block_tracking``: "tracked", or "none" for a site whose surveys
+    #: give no block identities (its region chosen again in every epoch, its hole
+    #: measured by the longest H1 bar's death: docs/TOPOLOGY.md). A site keeps the
+    #: mode it was founded with; ingest refuses a file of the other.
+    block_tracking: str = "tracked"
+    #: The reference's longest H1 bar's death (birth plus length): an untracked
+    #: site's hole measure. None for a tracked site.
+    h1_longest_death: float | None = None
+    #: An untracked site's coverage circle about ``center`` (m): a later epoch's
+    #: blocks counted in it replace the undetected region blocks a tracked site
+    #: counts by id. None for a tracked site.
+    coverage_radius: float | None = None
+    #: An untracked site's reference blocks near its region, and the distance within
+    #: which a later epoch's block counts as one of them (half the block spacing):
+    #: its region is chosen only among blocks where the reference saw rock (or
+    #: inside its ring). None for a tracked site.
+    reference_blocks: list[list[float]] | None = None
+    match_radius: float | None = None
+
+    @property
+    def tracked(self) -> bool:
+        return self.block_tracking == "tracked"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -106,6 +128,11 @@ class Reference:
             anchor_ids=data.get("anchor_ids"),
             anchor_positions=data.get("anchor_positions"),
             center=data.get("center"),
+            block_tracking=str(data.get("block_tracking", "tracked")),
+            h1_longest_death=data.get("h1_longest_death"),
+            coverage_radius=data.get("coverage_radius"),
+            reference_blocks=data.get("reference_blocks"),
+            match_radius=data.get("match_radius"),
         )
 
 
@@ -190,22 +217,42 @@ def reference_length(reference: Reference, observation: Observation) -> float:
     (one missing block of a 42-block ring moves the longest H1 bar by tens of
     per cent), so an epoch is compared with the reference cloud less the same
     blocks. Ingest computes that length when blocks are missing; otherwise the
-    whole reference applies.
+    whole reference applies. An untracked site has no same blocks: its
+    reference is the reference's :func:`hole_measure`, the longest bar's death.
     """
+    if not reference.tracked and reference.h1_longest_death is not None:
+        return float(reference.h1_longest_death)
     same_blocks = float(observation.features.get(SAME_BLOCKS_REFERENCE, math.nan))
     if math.isfinite(same_blocks) and same_blocks > 0:
         return same_blocks
     return reference.h1_longest_length
 
 
-def relative_drop(reference: Reference, observation: Observation) -> float:
-    """``(L_ref - L) / L_ref`` of the longest H1 bar; positive when the hole shrinks.
+def hole_measure(reference: Reference, features: Mapping[str, float]) -> float:
+    """What the drop rules measure the hole by in an epoch's ``features``; 0 once it closed.
 
-    ``L_ref`` is the reference on the same blocks (:func:`reference_length`).
+    The longest H1 bar's length on a tracked site. On an untracked site its
+    death (birth plus length): a block that comes or goes at the edge of a
+    region chosen again in every epoch, or a ring block undetected, moves the
+    bar's birth by up to a block spacing, and its death, the scale at which
+    the hole fills in, hardly at all (docs/TOPOLOGY.md).
     """
-    length = float(observation.features.get("h1_longest_length", math.nan))
+    length = float(features.get("h1_longest_length", math.nan))
     if not math.isfinite(length):
-        length = 0.0  # no finite H1 bar left: the hole has closed
+        return 0.0  # no finite H1 bar left: the hole has closed
+    if reference.tracked:
+        return length
+    return float(features.get("h1_longest_birth", math.nan)) + length
+
+
+def relative_drop(reference: Reference, observation: Observation) -> float:
+    """``(L_ref - L) / L_ref`` of the hole's measure; positive when the hole shrinks.
+
+    ``L`` is :func:`hole_measure` (the longest H1 bar's length, its death on an
+    untracked site), ``L_ref`` the reference's, on a tracked site on the same
+    blocks (:func:`reference_length`).
+    """
+    length = hole_measure(reference, observation.features)
     length_ref = reference_length(reference, observation)
     return (length_ref - length) / length_ref
 

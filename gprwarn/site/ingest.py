@@ -34,12 +34,18 @@ from typing import Any
 
 import numpy as np
 
-from gprwarn.core import WarningSettings
+from gprwarn.core import Reference, WarningSettings
 from gprwarn.exceptions import IngestInterrupted, PlainFileError, StoreError, SurveyError
 from gprwarn.formatting import iso_time
 from gprwarn.site.assess import reevaluate
 from gprwarn.site.lifeline import die_with_parent, forkserver_environment, hold_lifeline
-from gprwarn.site.records import epoch_record, new_site, reference_diagrams, region_positions
+from gprwarn.site.records import (
+    epoch_record,
+    new_site,
+    reference_diagrams,
+    region_positions,
+    untracked_region,
+)
 from gprwarn.site.status import FOUNDED_WITHOUT_EVENT_0
 from gprwarn.store import EpochRecord, SiteRecord, Store, open_store, resolve_db
 from gprwarn.survey import read_survey
@@ -268,6 +274,7 @@ def ingest_file(
                 founding = _founding_settings(survey, settings, name, found_without_event_0)
                 site = new_site(survey, founding, name)
             else:
+                _refuse_other_tracking(survey, site, name)
                 _refuse_an_older_baseline(survey, site, times, name)
             todo = _plan(store, survey, site, times, digests, name, replace)
             diagrams = reference_diagrams(site)
@@ -358,6 +365,24 @@ def _plan(
     return todo
 
 
+def _refuse_other_tracking(survey: Any, site: SiteRecord, name: str) -> None:
+    """Refuse a file whose ``block_tracking`` is not the one its site was founded with.
+
+    A tracked site's region is a set of block ids and an untracked one's a
+    choice made again in every epoch, with its own noise band and hole
+    measure: an epoch of the other kind would be compared with a reference it
+    was not measured like.
+    """
+    founded = site.reference.get("block_tracking", "tracked")
+    if survey.block_tracking != founded:
+        raise _Rejected(
+            f"{name}: block_tracking: site {survey.site_id!r} was founded on "
+            f"block_tracking = {founded!r} surveys and this file is "
+            f"{survey.block_tracking!r}; a site keeps the tracking it was founded with "
+            "(nothing stored)"
+        )
+
+
 def _refuse_an_older_baseline(
     survey: Any, site: SiteRecord, times: Sequence[int], name: str
 ) -> None:
@@ -407,7 +432,11 @@ def _changed_variables(store: Store, site: SiteRecord, survey: Any, index: int) 
     if stored is None:  # gone since the digests were read: say what a digest covers
         return [coords]
     changed = []
-    positions = region_positions(survey.positions[index], survey.block_ids, site.region_ids)
+    if survey.tracked:
+        positions = region_positions(survey.positions[index], survey.block_ids, site.region_ids)
+    else:
+        reference = Reference.from_dict(site.reference)
+        positions = untracked_region(survey.positions[index], reference)[0]
     if not np.array_equal(np.asarray(stored.region_positions), positions, equal_nan=True):
         changed.append(coords)
     if stored.sigma != survey.uncertainty(index):

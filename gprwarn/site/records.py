@@ -9,6 +9,7 @@ the reference epoch (:func:`reference_index`) and of the opening's centre
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -33,10 +34,17 @@ from gprwarn.movement import (
     positions_of,
     register,
 )
-from gprwarn.noise import estimate_drop_std, estimate_noise_band
+from gprwarn.noise import estimate_drop_std, estimate_noise_band, estimate_untracked_band
 from gprwarn.store import EpochRecord, SiteRecord
 from gprwarn.survey import Violation
-from gprwarn.topology import barcodes, features, region_cloud, select_region
+from gprwarn.topology import (
+    barcodes,
+    features,
+    nearest_blocks,
+    region_cloud,
+    seen_by_reference,
+    select_region,
+)
 from gprwarn.topology.distances import diagram_distances
 
 
@@ -111,9 +119,16 @@ def reference_problems(survey: Any, settings: WarningSettings, name: str) -> lis
 def _reference_region(
     survey: Any, settings: WarningSettings
 ) -> tuple[int, npt.NDArray[np.float64], npt.NDArray[np.int64], npt.NDArray[np.float64]]:
-    """The reference epoch, its positions, the region's block ids and its detected cloud."""
+    """The reference epoch, its positions, the region's block ids and its detected cloud.
+
+    An untracked survey's region has no ids (an empty array): it is the
+    detected blocks nearest the opening, chosen again in every epoch.
+    """
     index = reference_index(survey)
     positions = survey.positions[index]
+    if not survey.tracked:
+        cloud = nearest_blocks(positions, _center(survey, positions), settings.region_size)
+        return index, positions, np.empty(0, dtype=np.int64), cloud
     detected = int(np.isfinite(positions).all(axis=1).sum())
     k = min(settings.region_size, detected)
     region_ids = np.asarray(
@@ -122,6 +137,14 @@ def _reference_region(
     )
     cloud, _ = region_cloud(positions, survey.block_ids, region_ids)
     return index, positions, region_ids, np.asarray(cloud, dtype=np.float64)
+
+
+def _center(survey: Any, positions: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The opening's centre, or the detected blocks' centroid where the file gives no opening."""
+    center = opening_center(survey, positions)
+    if center is None:
+        center = positions[np.isfinite(positions).all(axis=1)].mean(axis=0)
+    return center
 
 
 def _reference_problems(
@@ -146,7 +169,14 @@ def _reference_problems(
     if center is None:
         center = positions[detected_ref].mean(axis=0)
 
-    missing, size = _reference_coverage(survey, index, center, settings.region_size)
+    # An untracked file cannot say which of its reference's blocks went undetected
+    # (a slot is no block): its later epochs are counted against the reference's
+    # region instead (coverage_radius).
+    missing, size = (
+        _reference_coverage(survey, index, center, settings.region_size)
+        if survey.tracked
+        else (0, 1)
+    )
     limit = settings.max_missing_fraction
     if missing / max(size, 1) > limit:
         breach(
@@ -223,6 +253,8 @@ def new_site(survey: Any, settings: WarningSettings, name: str = "(survey)") -> 
         raise SurveyError(problems)
     reference_features = features(barcodes(cloud, maxdim=1))
     sigma = survey.uncertainty(index)
+    if not survey.tracked:
+        return _untracked_site(survey, settings, index, positions, cloud, reference_features)
     band = None
     if sigma is not None and sigma > 0:
         band = estimate_noise_band(
@@ -247,6 +279,81 @@ def new_site(survey: Any, settings: WarningSettings, name: str = "(survey)") -> 
         reference=reference.to_dict(),
         settings=settings.to_dict(),
     )
+
+
+def _untracked_site(
+    survey: Any,
+    settings: WarningSettings,
+    index: int,
+    positions: npt.NDArray[np.float64],
+    cloud: npt.NDArray[np.float64],
+    reference_features: dict[str, float],
+) -> SiteRecord:
+    """An untracked site: no region ids, no anchors, the band of a region chosen per epoch.
+
+    The learned model is not applied: it was trained on tracked regions, whose
+    features an untracked one does not share (its birth moves with every block
+    that comes or goes at the edge), so the rules alone warn such a site.
+    """
+    center = _center(survey, positions)
+    detected = positions[np.isfinite(positions).all(axis=1)]
+    radius = coverage_radius(detected, center, len(cloud))
+    # The blocks a later epoch's region can be matched against: those near the
+    # region (a block further out is never among its nearest).
+    kept = np.linalg.norm(detected - center, axis=1) <= 2 * radius
+    length = float(reference_features["h1_longest_length"])
+    sigma = survey.uncertainty(index)
+    reference = Reference(
+        time_ns=int(survey.times[index].astype("datetime64[ns]").astype(np.int64)),
+        h1_longest_length=length,
+        h1_count=float(reference_features["h1_count"]),
+        sigma=sigma,
+        n_region=len(cloud),
+        band=None,
+        long_threshold=float(reference_features["long_threshold"]),
+        filter_value=float(reference_features["filter_value"]),
+        region_positions=cloud.tolist(),
+        center=[float(c) for c in center],
+        block_tracking=survey.block_tracking,
+        h1_longest_death=float(reference_features["h1_longest_birth"]) + length,
+        coverage_radius=radius,
+        reference_blocks=detected[kept].tolist(),
+        match_radius=0.5 * float(reference_features["spacing"]),
+    )
+    if sigma is not None and sigma > 0:
+        band = estimate_untracked_band(
+            positions,
+            lambda points: untracked_region(points, reference)[0],
+            sigma,
+            band_z=settings.band_z,
+            samples=settings.noise_samples,
+        )
+        reference = dataclasses.replace(reference, band=band)
+    extra = {k: v for k, v in settings.extra.items() if k != "model"}
+    return SiteRecord(
+        site_id=survey.site_id,
+        reference_ns=reference.time_ns,
+        region_ids=np.empty(0, dtype=np.int64),
+        reference=reference.to_dict(),
+        settings=dataclasses.replace(settings, extra=extra).to_dict(),
+    )
+
+
+def coverage_radius(
+    detected: npt.NDArray[np.float64], center: npt.NDArray[np.float64], k: int
+) -> float:
+    """The radius an untracked epoch's blocks are counted in for the coverage rule.
+
+    Half-way between the reference's ``k``-th and ``k + 1``-th nearest detected
+    blocks (the ``k``-th itself when there are no more): the reference counts
+    exactly its ``k`` region blocks in it. A later epoch that counts fewer
+    missed blocks (or lost them from the survey), since convergence and fallen
+    blocks only move blocks inwards, into the circle.
+    """
+    radius = np.sort(np.linalg.norm(detected - center, axis=1))
+    if len(radius) > k:
+        return float(0.5 * (radius[k - 1] + radius[k]))
+    return float(radius[k - 1])
 
 
 def _anchors(
@@ -361,9 +468,13 @@ def epoch_record(
     here when not given).
     """
     positions = survey.positions[index]
+    reference = site.reference
+    if reference.get("block_tracking", "tracked") != "tracked":
+        return _untracked_epoch(
+            survey, index, site, digest, source, content_hash, reference_barcodes
+        )
     cloud, n_missing = region_cloud(positions, survey.block_ids, site.region_ids)
     diagrams = barcodes(cloud, maxdim=1) if len(cloud) else [np.empty((0, 2))] * 2
-    reference = site.reference
     thresholds = {
         "long_threshold": reference.get("long_threshold"),
         "filter_value": reference.get("filter_value"),
@@ -418,6 +529,93 @@ def epoch_record(
     )
 
 
+def _truth(survey: Any, index: int) -> dict[str, float]:
+    truth = {}
+    for name, values in survey.truth.items():
+        values = np.asarray(values)
+        if values.ndim == 1 and values.dtype.kind in "iufb":
+            truth[name] = float(values[index])
+    return truth
+
+
+def untracked_region(
+    positions: npt.NDArray[np.float64], reference: Reference
+) -> tuple[npt.NDArray[np.float64], int]:
+    """An untracked epoch's region and its count of missing blocks.
+
+    The region is the reference's number of region blocks nearest the
+    opening's centre among the epoch's blocks that lie where the reference
+    saw rock or in the opening (:func:`gprwarn.topology.seen_by_reference`),
+    NaN rows where there are fewer. Missing is how many fewer of those
+    blocks than the region holds lie within the reference's
+    :func:`coverage_radius`: which blocks went undetected is unknown, how
+    many is not.
+    """
+    assert reference.center is not None and reference.coverage_radius is not None
+    center = np.asarray(reference.center, dtype=np.float64)
+    detected = positions[np.isfinite(positions).all(axis=1)]
+    if reference.reference_blocks is not None and reference.match_radius is not None:
+        ring = np.asarray(reference.region_positions, dtype=np.float64)
+        nearest = float(np.linalg.norm(ring - center, axis=1).min())
+        seen = seen_by_reference(
+            detected,
+            np.asarray(reference.reference_blocks, dtype=np.float64),
+            center,
+            reference.match_radius,
+            nearest - reference.match_radius,
+        )
+        detected = detected[seen]
+    cloud = nearest_blocks(detected, center, reference.n_region)
+    region = np.full((reference.n_region, positions.shape[1]), np.nan)
+    region[: len(cloud)] = cloud
+    inside = int((np.linalg.norm(detected - center, axis=1) <= reference.coverage_radius).sum())
+    return region, max(reference.n_region - inside, 0)
+
+
+def _untracked_epoch(
+    survey: Any,
+    index: int,
+    site: SiteRecord,
+    digest: str,
+    source: str,
+    content_hash: str,
+    reference_barcodes: list[npt.NDArray[np.float64]] | None,
+) -> EpochRecord:
+    """One epoch of an untracked survey: its own region, its barcodes, no movement.
+
+    The diagram distances are to the reference region's diagrams, as a
+    tracked epoch's are: a barcode needs no block identities.
+    """
+    reference = Reference.from_dict(site.reference)
+    region, n_missing = untracked_region(survey.positions[index], reference)
+    cloud = region[np.isfinite(region).all(axis=1)]
+    diagrams = barcodes(cloud, maxdim=1) if len(cloud) else [np.empty((0, 2))] * 2
+    thresholds = {
+        "long_threshold": reference.long_threshold,
+        "filter_value": reference.filter_value,
+    }
+    feats = features(diagrams, **thresholds) if len(cloud) else {}
+    if reference_barcodes is None:
+        reference_barcodes = reference_diagrams(site)
+    if reference_barcodes is not None and len(cloud):
+        feats.update(diagram_distances(diagrams, reference_barcodes))
+    return EpochRecord(
+        site_id=survey.site_id,
+        time_ns=int(survey.times[index].astype("datetime64[ns]").astype(np.int64)),
+        digest=digest,
+        source=source,
+        file_hash=content_hash,
+        event=None if survey.events is None else int(survey.events[index]),
+        sigma=survey.uncertainty(index),
+        region_positions=region,
+        n_missing=n_missing,
+        diagrams=[np.asarray(d, dtype=np.float64) for d in diagrams[:2]],
+        features={k: float(v) for k, v in feats.items()},
+        truth=_truth(survey, index),
+        movement={},
+    )
+
+
 def survey_features(survey: Any, *, region_size: int = 42) -> dict[str, Any]:
     """Region, thresholds and per-epoch features of a survey, as plain Python data.
 
@@ -431,7 +629,9 @@ def survey_features(survey: Any, *, region_size: int = 42) -> dict[str, Any]:
     -------
     dict
         ``site_id``, ``region`` (reference epoch, centre, block ids),
-        ``thresholds`` and ``epochs`` (time, event, blocks, missing, features).
+        ``thresholds`` and ``epochs`` (time, event, blocks, missing, features),
+        ``block_tracking``; an untracked survey's region is chosen in every
+        epoch (its ``missing`` is 0: which blocks went undetected is unknown).
     """
     reference = reference_index(survey)
     ref_positions = survey.positions[reference]
@@ -441,7 +641,13 @@ def survey_features(survey: Any, *, region_size: int = 42) -> dict[str, Any]:
         detected = np.isfinite(ref_positions).all(axis=1)
         center = ref_positions[detected].mean(axis=0)
 
-    ref_cloud, _ = region_cloud(ref_positions, survey.block_ids, region)
+    def cloud_of(epoch: int) -> tuple[npt.NDArray[np.float64], int]:
+        if survey.tracked:
+            return region_cloud(survey.positions[epoch], survey.block_ids, region)
+        # Untracked: no ids to follow, the region is chosen again in each epoch.
+        return nearest_blocks(survey.positions[epoch], center, region_size), 0
+
+    ref_cloud, _ = cloud_of(reference)
     ref_features = features(barcodes(ref_cloud))
     thresholds = {
         "spacing": ref_features["spacing"],
@@ -450,7 +656,7 @@ def survey_features(survey: Any, *, region_size: int = 42) -> dict[str, Any]:
     }
     epochs = []
     for epoch in range(survey.n_epochs):
-        cloud, missing = region_cloud(survey.positions[epoch], survey.block_ids, region)
+        cloud, missing = cloud_of(epoch)
         values = features(
             barcodes(cloud),
             long_threshold=thresholds["long_threshold"],
@@ -472,8 +678,10 @@ def survey_features(survey: Any, *, region_size: int = 42) -> dict[str, Any]:
             "reference_epoch": reference,
             "k": region_size,
             "center": [float(c) for c in center],
-            "block_ids": [int(b) for b in region],
+            # An untracked survey's slots are no blocks: its region has no ids.
+            "block_ids": [int(b) for b in region] if survey.tracked else [],
         },
+        "block_tracking": survey.block_tracking,
         "thresholds": thresholds,
         "epochs": epochs,
     }

@@ -42,7 +42,8 @@ def site_settings(store: Store, site_id: str) -> dict[str, Any] | None:
     -------
     dict
         ``site_id``; ``reference_epoch`` (ISO time), the reference's longest
-        H1 bar and H1 count, its ``sigma``; ``region_blocks`` (blocks in the
+        H1 bar and H1 count, its ``sigma``; ``block_tracking`` (``"none"``: the
+        region chosen again in every epoch); ``region_blocks`` (blocks in the
         region) and ``region_size`` (asked for); ``noise_band`` (None when the
         reference had no position uncertainty): the drop band at the
         reference's sigma, its standard deviation and the most H1 bars noise
@@ -64,6 +65,7 @@ def site_settings(store: Store, site_id: str) -> dict[str, Any] | None:
         "reference_h1_count": round(reference.h1_count),
         "sigma": reference.sigma,
         "region_blocks": reference.n_region,
+        "block_tracking": reference.block_tracking,
         "region_size": settings.region_size,
         "noise_band": None
         if band is None

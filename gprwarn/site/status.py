@@ -57,6 +57,7 @@ STATUS_KEYS: tuple[str, ...] = (
     "n_missing",
     "n_region",
     "source",
+    "block_tracking",
 )
 
 #: The stored per-epoch features, in order: the fourteen of Table 1, the
@@ -176,7 +177,9 @@ def site_status(
         return blank_status(site_id, "UNKNOWN", f"site {site_id!r} is not in the store")
     latest = store.latest([site_id])
     if not latest:
-        return blank_status(site_id, "UNKNOWN", "no epoch stored for this site")
+        row = blank_status(site_id, "UNKNOWN", "no epoch stored for this site")
+        row["block_tracking"] = Reference.from_dict(site[0]).block_tracking
+        return row
     summary = latest[0]
     reference = Reference.from_dict(site[0])
     settings = WarningSettings.from_dict(site[1])
@@ -194,8 +197,11 @@ def site_status(
         age_s=age,
         usable=ok,
         h1_longest_length=_number(summary.features.get("h1_longest_length")),
-        # on this epoch's detected blocks: the length the drop is measured against
-        reference_h1_longest_length=_number(reference_length(reference, obs)),
+        # on this epoch's detected blocks: the length the drop is measured against (an
+        # untracked site's drop is of the bar's death: its own reference length here)
+        reference_h1_longest_length=_number(
+            reference_length(reference, obs) if reference.tracked else reference.h1_longest_length
+        ),
         reference_epoch=iso_time(reference.time_ns),
         relative_drop=_number(relative_drop(reference, obs)) if ok else None,
         noise_band_low=None if bounds is None else bounds[0],
@@ -205,6 +211,7 @@ def site_status(
         n_missing=summary.n_missing,
         n_region=summary.n_region,
         source=summary.source,
+        block_tracking=reference.block_tracking,
     )
     if limit is not None:
         rule = StaleRule(limit, stale_level or settings.stale_level)
@@ -239,6 +246,7 @@ _HISTORY_HEAD = (
     "noise_band_high",
     "sigma",
     "n_missing",
+    "block_tracking",
 )
 
 
@@ -292,6 +300,7 @@ def history_rows(store: Store, site_id: str) -> list[dict[str, Any]]:
                 "noise_band_high": None if bounds is None else bounds[1],
                 "sigma": summary.sigma,
                 "n_missing": summary.n_missing,
+                "block_tracking": reference.block_tracking,
                 **{
                     k: _count(v) if k in COUNT_KEYS else _number(v)
                     for k, v in summary.features.items()

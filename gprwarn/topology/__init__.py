@@ -7,7 +7,12 @@
 
 from gprwarn.topology.barcodes import barcodes, rips_threshold
 from gprwarn.topology.features import EXTRA_NAMES, FEATURE_NAMES, features, spacing
-from gprwarn.topology.region import region_cloud, select_region
+from gprwarn.topology.region import (
+    nearest_blocks,
+    region_cloud,
+    seen_by_reference,
+    select_region,
+)
 
 __all__ = [
     "EXTRA_NAMES",
@@ -15,8 +20,10 @@ __all__ = [
     "BarcodeFeatures",
     "barcodes",
     "features",
+    "nearest_blocks",
     "region_cloud",
     "rips_threshold",
+    "seen_by_reference",
     "select_region",
     "spacing",
 ]

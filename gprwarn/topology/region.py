@@ -6,6 +6,10 @@ opening the region is a ring of blocks around it and the longest H1 bar of the
 region is the tunnel's own hole. Later epochs keep the same block ids: a block
 missing from a later epoch is dropped from that epoch and counted, never
 replaced by the next-nearest block.
+
+Untracked surveys (``block_tracking = "none"``) have no ids to follow: their
+region is chosen again in every epoch, the same way, by geometry alone
+(:func:`nearest_blocks`; docs/TOPOLOGY.md gives the reasons).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["region_cloud", "select_region"]
+__all__ = ["nearest_blocks", "region_cloud", "seen_by_reference", "select_region"]
 
 
 def select_region(
@@ -62,6 +66,85 @@ def select_region(
     distance = np.linalg.norm(pos - centre, axis=1)
     order = np.lexsort((ids, distance))[: int(k)]
     return ids[order].astype(np.int64)
+
+
+def nearest_blocks(
+    positions: npt.ArrayLike, center: npt.ArrayLike, k: int = 42
+) -> npt.NDArray[np.float64]:
+    """The ``k`` detected blocks nearest ``center``, whatever their rows: an untracked region.
+
+    Parameters
+    ----------
+    positions : array_like, shape (blocks, dims)
+        One epoch's slots, NaN rows for empty slots.
+    center : array_like, shape (dims,)
+        The opening's centre.
+    k : int
+        Region size; all detected blocks when fewer.
+
+    Returns
+    -------
+    ndarray, shape (min(k, detected), dims)
+        Sorted by distance, then by coordinates: the same array for any
+        permutation of the rows, so nothing downstream can depend on the slots.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2:
+        raise ValueError(f"positions must have shape (blocks, dims), got {pos.shape}")
+    if int(k) != k or k < 1:
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    centre = np.asarray(center, dtype=np.float64)
+    if centre.shape != (pos.shape[1],) or not np.all(np.isfinite(centre)):
+        raise ValueError(f"center must be {pos.shape[1]} finite coordinates, got {centre!r}")
+    pos = pos[np.isfinite(pos).all(axis=1)]
+    distance = np.linalg.norm(pos - centre, axis=1)
+    # np.lexsort sorts by the last key first: distance, then x, then y (then z).
+    order = np.lexsort((*pos.T[::-1], distance))[: int(k)]
+    return pos[order]
+
+
+def seen_by_reference(
+    points: npt.ArrayLike,
+    reference_points: npt.ArrayLike,
+    center: npt.ArrayLike,
+    match_radius: float,
+    opening_radius: float,
+) -> npt.NDArray[np.bool_]:
+    """Which of an epoch's blocks lie where the reference saw rock, or in the opening.
+
+    Without identities, an untracked site's counterpart of a tracked region
+    made only of the reference's detected blocks: a block within
+    ``match_radius`` of a block the reference detected, or nearer the
+    opening's centre than ``opening_radius`` (rock that fell or moved into
+    the opening). Left out is a block where the reference detected nothing:
+    a block the reference missed, which, taken in, would close a gap of the
+    reference's ring and shrink the hole against a reference that never had
+    it (docs/TOPOLOGY.md).
+
+    Parameters
+    ----------
+    points : array_like, shape (n, dims)
+        One epoch's detected blocks.
+    reference_points : array_like, shape (m, dims)
+        The reference epoch's detected blocks.
+    center : array_like, shape (dims,)
+    match_radius : float
+        Half the reference's block spacing, normally: far more than position
+        noise, less than the distance to a neighbouring block.
+    opening_radius : float
+        The reference region's nearest block's distance from ``center``, less
+        ``match_radius``, normally: inside it the reference saw no rock at all.
+    """
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    ref = np.asarray(reference_points, dtype=np.float64)
+    if len(pts) == 0 or len(ref) == 0:
+        return np.ones(len(pts), dtype=bool)
+    distance = cKDTree(ref).query(pts, distance_upper_bound=match_radius)[0]
+    near = np.asarray(distance <= match_radius, dtype=bool)
+    inside = np.linalg.norm(pts - np.asarray(center, dtype=np.float64), axis=1) < opening_radius
+    return near | inside
 
 
 def region_cloud(
