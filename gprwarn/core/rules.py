@@ -337,7 +337,8 @@ class MovementRule(Rule):
     def evaluate(
         self, reference: Reference, history: Sequence[Observation], index: int
     ) -> Finding | None:
-        if not reference.tracked:
+        # (Stored movement alone decides otherwise: the reference may be left out.)
+        if reference is not None and not reference.tracked:
             # Not UNKNOWN: nothing is wrong with an untracked survey, its topology
             # is watched in full; the note says which key is off and why.
             return Finding(self.name, Level.OK, UNTRACKED_MOVEMENT)
