@@ -40,6 +40,8 @@ LAYERS: dict[str, int] = {
     "gprwarn.learn.inputs": 2,
     "gprwarn.learn.predict": 2,
     "gprwarn.learn.rule": 2,
+    # the feature forecaster (lssvm only), which ingest runs after its commit
+    "gprwarn.forecast": 2,
     # 3: the site pipeline
     "gprwarn.site": 3,
     # 4: offline work
@@ -48,7 +50,6 @@ LAYERS: dict[str, int] = {
     "gprwarn.learn.model": 4,
     "gprwarn.learn.evaluate": 4,
     "gprwarn.report": 4,
-    "gprwarn.forecast": 4,
     # 5: the command line, which nothing imports
     "gprwarn.cli": 5,
     "gprwarn.__main__": 5,
@@ -175,7 +176,6 @@ OFFLINE = (
     "gprwarn.learn.model",
     "gprwarn.learn.evaluate",
     "gprwarn.report",
-    "gprwarn.forecast",
     "matplotlib",
 )
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 import sqlite3
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -275,3 +276,41 @@ def test_delete_site_takes_its_epochs_and_files_and_nothing_else(store):
     assert len(store.epochs("s2")) == 2
     if isinstance(store, SQLiteStore):
         assert store._conn.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+
+
+def test_a_store_from_before_the_forecast_is_migrated_on_both_backends(store_backend, store_url):
+    # Schema version 2 (the movement channel, no forecast), written by hand, with an epoch.
+    from gprwarn.store import postgres as pg
+    from gprwarn.store import sqlite as lite
+    from gprwarn.store.rows import EPOCH_COLUMNS, epoch_values, site_values
+
+    old_columns = EPOCH_COLUMNS.removesuffix(", forecast")
+    row = epoch_values(_epoch(), 0.0)[:-1]
+    if store_backend == "sqlite":
+        conn: Any = sqlite3.connect(store_url, isolation_level=None)
+        migrations, mark = lite.MIGRATIONS, "?"
+    else:
+        import psycopg
+
+        conn = psycopg.connect(store_url, autocommit=True)
+        migrations, mark = pg.MIGRATIONS, "%s"
+    assert len(migrations) == 3  # the forecast column is the third step
+    conn.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+    conn.execute("INSERT INTO schema_version VALUES (2)")
+    for step in migrations[:2]:
+        for statement in step.split(";"):
+            if statement.strip():
+                conn.execute(statement)
+    conn.execute(f"INSERT INTO sites VALUES ({', '.join([mark] * 6)})", site_values(_site(), 0.0))
+    conn.execute(
+        f"INSERT INTO epochs ({old_columns}) VALUES ({', '.join([mark] * len(row))})", row
+    )
+    conn.close()
+    with open_store(store_url) as store:
+        assert store.schema_version() == 3
+        (summary,) = store.summaries("s1")
+        assert summary.forecast == {}
+        assert store.epochs("s1")[0].features["h1_longest_length"] == 21.8
+        with store.transaction("s1"):
+            store.set_forecast("s1", 1_000, {"critical_in": 2})
+        assert store.latest(["s1"])[0].forecast == {"critical_in": 2}

@@ -38,6 +38,7 @@ from gprwarn.core import WarningSettings
 from gprwarn.exceptions import IngestInterrupted, PlainFileError, StoreError, SurveyError
 from gprwarn.formatting import iso_time
 from gprwarn.site.assess import reevaluate
+from gprwarn.site.forecast import mark_pending, store_forecast
 from gprwarn.site.lifeline import die_with_parent, forkserver_environment, hold_lifeline
 from gprwarn.site.records import epoch_record, new_site, reference_diagrams, region_positions
 from gprwarn.site.status import FOUNDED_WITHOUT_EVENT_0
@@ -76,6 +77,9 @@ class FileResult:
     message: str = ""
     breaches: tuple[str, ...] = ()
     detail: str = ""
+    #: Why the site's forecast could not be made after the file was stored
+    #: (the epochs are stored; the site shows no forecast until the next ingest).
+    forecast_error: str = ""
 
     @property
     def changed(self) -> bool:
@@ -100,6 +104,8 @@ class FileResult:
             parts.append(f"{self.replaced} replaced")
         if self.skipped:
             parts.append(f"{self.skipped} already stored, skipped")
+        if self.forecast_error:
+            parts.append(f"no forecast: {self.forecast_error}")
         return f"stored {self.path}: site {self.site_id}: {', '.join(parts)}"
 
 
@@ -276,7 +282,7 @@ def ingest_file(
                 for i in todo
             ]
             try:
-                return _commit(
+                result, token = _commit(
                     store,
                     survey,
                     site,
@@ -289,6 +295,7 @@ def ingest_file(
                 )
             except _SiteChanged:
                 continue
+            return result if token is None else _forecast(store, result, token)
         raise _Rejected(f"{name}: site_id: site {survey.site_id!r} kept changing; try again")
     except _Rejected as exc:
         return FileResult(name, REJECTED, site_id=survey.site_id, message=exc.message)
@@ -419,6 +426,24 @@ def _changed_variables(store: Store, site: SiteRecord, survey: Any, index: int) 
     return changed or [f"block_id/{coords} (blocks outside the site's region)"]
 
 
+def _forecast(store: Store, result: FileResult, token: str) -> FileResult:
+    """The site's forecast stored after the file's commit (:func:`store_forecast`).
+
+    Outside the file's transaction: the forecaster's fit takes a few hundred
+    milliseconds, which the write lock must not be held for. The file's
+    epochs are stored whatever happens here; a forecast that fails leaves
+    the site without one (never a stale one), and says why.
+    """
+    assert result.site_id is not None
+    try:
+        store_forecast(store, result.site_id, token)
+    except StoreError:
+        raise
+    except Exception as exc:  # a numerical failure must not turn a stored file into a failure
+        return dataclasses.replace(result, forecast_error=f"{type(exc).__name__}: {exc}")
+    return result
+
+
 def _commit(
     store: Store,
     survey: Any,
@@ -429,7 +454,8 @@ def _commit(
     name: str,
     content_hash: str,
     replace: bool,
-) -> FileResult:
+) -> tuple[FileResult, str | None]:
+    """Store the file's new epochs and assess them; also the forecast token, if any changed."""
     # The site's lock: on a server store, writers of other sites go on meanwhile.
     with store.transaction(site.site_id):
         current = store.get_site(site.site_id)
@@ -454,11 +480,14 @@ def _commit(
                     raise _Rejected(_conflict(store, site, name, survey, index, other))
                 replaced += 1
             fresh.append(r)
+        token = None
         if fresh:
             store.put_epochs(fresh, replace=replace)
             reevaluate(store, site, since_ns=min(r.time_ns for r in fresh))
+            # The history changed: no forecast made before it may be shown as current.
+            token = mark_pending(store, site.site_id)
         store.record_file(content_hash, name, site.site_id, len(times))
-    return FileResult(
+    result = FileResult(
         name,
         STORED,
         site_id=site.site_id,
@@ -466,6 +495,7 @@ def _commit(
         replaced=replaced,
         skipped=len(times) - len(fresh),
     )
+    return result, token
 
 
 # ---------------------------------------------------------------- a batch

@@ -95,6 +95,9 @@ class EpochSummary:
     findings: list[dict[str, Any]]
     source: str
     movement: dict[str, float] = field(default_factory=dict)
+    #: The site's forecast, on its latest epoch only (:mod:`gprwarn.site.forecast`);
+    #: empty on every other epoch.
+    forecast: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -186,6 +189,14 @@ class Store(ABC):
     @abstractmethod
     def set_assessments(self, site_id: str, assessments: Sequence[Assessment]) -> None:
         """Store the warning level of epochs (inside a transaction)."""
+
+    @abstractmethod
+    def set_forecast(self, site_id: str, time_ns: int, forecast: dict[str, Any]) -> None:
+        """Store ``forecast`` with one epoch and clear every other epoch's (inside a transaction).
+
+        A site's forecast is made at its latest epoch; keeping one elsewhere
+        could only ever be read as current by mistake.
+        """
 
     @abstractmethod
     def delete_site(self, site_id: str) -> int:

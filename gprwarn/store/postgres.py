@@ -113,6 +113,8 @@ MIGRATIONS: tuple[str, ...] = (
     """,
     # The movement channel: registered block displacements and their noise (JSON).
     "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
+    # The site's forecast, JSON, on its latest epoch only (gprwarn.site.forecast).
+    "ALTER TABLE epochs ADD COLUMN forecast TEXT NOT NULL DEFAULT '{}'",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -384,6 +386,18 @@ class PostgresStore(Store):
                     for a in assessments
                 ],
             )
+
+    def set_forecast(self, site_id: str, time_ns: int, forecast: dict[str, Any]) -> None:
+        self._require_transaction()
+        self._conn.execute(
+            "UPDATE epochs SET forecast = '{}' "
+            "WHERE site_id = %s AND time_ns <> %s AND forecast <> '{}'",
+            (site_id, int(time_ns)),
+        )
+        self._conn.execute(
+            "UPDATE epochs SET forecast = %s WHERE site_id = %s AND time_ns = %s",
+            (to_json(forecast), site_id, int(time_ns)),
+        )
 
     # ------------------------------------------------------------ files
 

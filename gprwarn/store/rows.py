@@ -27,12 +27,12 @@ SITE_COLUMNS = "site_id, reference_ns, region_ids, reference, settings"
 #: What status and the rule engine read of an epoch (:func:`summary_from_row`).
 SUMMARY_COLUMNS = (
     "site_id, time_ns, event, sigma, n_missing, n_region, features, level, findings, source, "
-    "movement"
+    "movement, forecast"
 )
 #: Every column of the epochs table, in the table's order (:func:`epoch_values`).
 EPOCH_COLUMNS = (
     "site_id, time_ns, digest, source, file_hash, event, sigma, dims, n_region, n_missing, "
-    "positions, h0, h1, features, truth, level, findings, ingested_at, movement"
+    "positions, h0, h1, features, truth, level, findings, ingested_at, movement, forecast"
 )
 #: What :func:`record_from_row` reads.
 RECORD_COLUMNS = (
@@ -90,6 +90,7 @@ def epoch_values(r: EpochRecord, ingested_at: float) -> tuple[Any, ...]:
         to_json(r.findings),
         ingested_at,
         to_json({k: float(v) for k, v in r.movement.items()}),
+        "{}",  # a new or replaced epoch has no forecast yet (gprwarn.site.forecast)
     )
 
 
@@ -107,6 +108,7 @@ def summary_from_row(row: Sequence[Any]) -> EpochSummary:
         findings=json.loads(row[8]),
         source=row[9],
         movement=json.loads(row[10]),
+        forecast=json.loads(row[11]),
     )
 
 

@@ -108,6 +108,8 @@ MIGRATIONS: tuple[str, ...] = (
     """,
     # The movement channel: registered block displacements and their noise (JSON).
     "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
+    # The site's forecast, JSON, on its latest epoch only (gprwarn.site.forecast).
+    "ALTER TABLE epochs ADD COLUMN forecast TEXT NOT NULL DEFAULT '{}'",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -424,6 +426,18 @@ class SQLiteStore(Store):
         self._conn.executemany(
             "UPDATE epochs SET level = ?, findings = ? WHERE site_id = ? AND time_ns = ?",
             [(int(a.level), to_json(a.findings), site_id, int(a.time_ns)) for a in assessments],
+        )
+
+    def set_forecast(self, site_id: str, time_ns: int, forecast: dict[str, Any]) -> None:
+        self._require_transaction()
+        self._conn.execute(
+            "UPDATE epochs SET forecast = '{}' "
+            "WHERE site_id = ? AND time_ns <> ? AND forecast <> '{}'",
+            (site_id, int(time_ns)),
+        )
+        self._conn.execute(
+            "UPDATE epochs SET forecast = ? WHERE site_id = ? AND time_ns = ?",
+            (to_json(forecast), site_id, int(time_ns)),
         )
 
     # ------------------------------------------------------------ files
