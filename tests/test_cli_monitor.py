@@ -28,7 +28,7 @@ from gprwarn.topology import FEATURE_NAMES
 DATA = Path(__file__).parent / "data"
 CLOSING = (0.0, 0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
 PERF_ITEM = re.compile(
-    r"^'(?:[^']|'')+'=-?[0-9.e+-]+(%|s|ms|us|B|KB|MB|TB|c)?(;(~:)?-?[0-9.e+-]*){0,4}$"
+    r"^'(?:[^']|'')+'=(-?[0-9.e+-]+(%|s|ms|us|B|KB|MB|TB|c)?|U)(;(~:)?-?[0-9.e+-]*){0,4}$"
 )
 
 
@@ -130,7 +130,7 @@ def test_status_perfdata_follows_the_plugin_format(sites):
     text, perf = out[0].split(" | ")
     assert text.startswith("CRITICAL crit:") and all("|" not in line for line in out[1:])
     items = re.findall(r"'(?:[^']|'')+'=\S*", perf)
-    assert " ".join(items) == perf and len(items) == 3 * 4
+    assert " ".join(items) == perf and len(items) == 3 * 5
     assert all(PERF_ITEM.match(item) for item in items), items
     drop = next(item for item in items if item.startswith("'crit h1_drop'="))
     value, warn, crit = re.match(

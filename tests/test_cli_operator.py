@@ -214,7 +214,7 @@ def _perf_items(line: str) -> list[str]:
 def test_perfdata_is_fixed_notation_and_unknown_is_U(store_path):
     out = _run("status", "--db", str(store_path), "--perfdata", "crit", "gappy", "tiny").stdout
     items = _perf_items(out.splitlines()[0])
-    assert len(items) == 12 and all(PERF_ITEM.match(item) for item in items), items
+    assert len(items) == 15 and all(PERF_ITEM.match(item) for item in items), items
     assert not [item for item in items if "e-" in item.split("=", 1)[1]]
     by_label = {item.split("=")[0]: item.split("=", 1)[1] for item in items}
     # the unusable latest epoch of 'gappy' (no block detected) is unknown, not a 100 % drop
@@ -248,7 +248,7 @@ def test_perfdata_labels_are_safe_for_any_site_id():
     perf = _perfdata(row)
     assert "\n" not in perf and "|" not in perf
     items = re.findall(r"'(?:[^']|'')+'=\S*", perf)
-    assert len(items) == 4 and all(PERF_ITEM.match(item) for item in items), items
+    assert len(items) == 5 and all(PERF_ITEM.match(item) for item in items), items
 
 
 def test_the_report_chart_leaves_a_gap_for_an_unusable_epoch(store_path, tmp_path, monkeypatch):

@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "status": "gprwarn.cli.status:status",
     "history": "gprwarn.cli.status:history",
     "export-metrics": "gprwarn.cli.status:export_metrics",
+    "forecast": "gprwarn.cli.forecast:forecast",
     "report": "gprwarn.cli.report:report",
     "forget": "gprwarn.cli.store:forget",
     "site": "gprwarn.cli.store:site",

@@ -79,6 +79,7 @@ def _status_line(s: dict[str, Any]) -> str:
         f"{_metres(s['reference_h1_longest_length'])}), "
         f"drop {_fmt(s['relative_drop'], '.2%')} (noise band {band}), "
         f"{_fmt(s['h1_count'], 'd', '?')} H1 bars: {s['reason']}"
+        + (f"; forecast: {s['forecast']}" if s["level"] == "WARNING" and s["forecast"] else "")
     )
 
 
@@ -136,6 +137,10 @@ def _perfdata(s: dict[str, Any]) -> str:
             f"{_label(site, 'h1_longest')}={longest_text};;;0;",
             f"{_label(site, 'h1_count')}={count_text};;;0;",
             f"{_label(site, 'missing')}={s['n_missing']};;;0;{s['n_region']}",
+            # Epochs to CRITICAL by the stored forecast: U where there is none (not
+            # WARNING or CRITICAL, or no number within the horizon).
+            f"{_label(site, 'critical_in')}="
+            f"{'U' if s['critical_in'] is None else s['critical_in']};;;0;",
         ]
     )
 

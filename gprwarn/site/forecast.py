@@ -65,12 +65,11 @@ from gprwarn.core import (
     relative_drop,
 )
 from gprwarn.forecast import FeatureForecaster, min_epochs
+from gprwarn.site.status import FORECAST_VERSION, PENDING, current_forecast
 from gprwarn.store import EpochSummary, Store
 
 FloatArray = npt.NDArray[np.float64]
 
-#: What a stored forecast's layout is (raised when its keys change).
-FORECAST_VERSION = 1
 #: Epochs ahead a forecast looks by default (ingest stores this many).
 DEFAULT_STEPS = 5
 #: The features the rules and the learned model read, forecast by the LS-SVM.
@@ -92,8 +91,6 @@ MIN_VELOCITIES = 3
 METHODS: tuple[str, ...] = ("lssvm", "inverse_velocity", "naive")
 #: What ``critical_in`` is taken from: the earlier of LS-SVM and inverse velocity.
 SHIPPED = "combination"
-#: The key a pending forecast (ingest's marker, see :func:`store_forecast`) is under.
-PENDING = "pending"
 
 
 def _z(coverage: float = COVERAGE) -> float:
@@ -607,13 +604,7 @@ def forecast_history(
         else f"no predicted CRITICAL within {steps} epochs"
     )
     methods = {
-        "lssvm": _method(
-            "lssvm",
-            first,
-            low,
-            high,
-            f"{ls_reason} (models: {chosen})",
-        ),
+        "lssvm": _method("lssvm", first, low, high, ls_reason, models=chosen),
         "inverse_velocity": _inverse_velocity_method(history, steps),
     }
     naive_levels = _levels(rules, reference, history, _naive_path(matrix, steps), level_now)
@@ -699,14 +690,6 @@ def stored_forecast(store: Store, site_id: str) -> dict[str, Any] | None:
     return current_forecast(latest[0])
 
 
-def current_forecast(summary: EpochSummary) -> dict[str, Any] | None:
-    """The forecast an epoch's row holds, when it is a complete one made at that epoch."""
-    f = summary.forecast
-    if not f or PENDING in f or f.get("version") != FORECAST_VERSION:
-        return None
-    return f if f.get("origin_ns") == summary.time_ns else None
-
-
 def mark_pending(store: Store, site_id: str) -> str:
     """Mark the site's forecast out of date, inside the transaction that changed its epochs.
 
@@ -744,6 +727,24 @@ def store_forecast(store: Store, site_id: str, token: str) -> bool:
             return False
         store.set_forecast(site_id, latest[0].time_ns, forecast)
     return True
+
+
+def forecast_of(store: Store, site_id: str, *, steps: int | None = None) -> dict[str, Any]:
+    """The forecast ``gprwarn forecast`` shows: the stored one where it answers, else computed.
+
+    The stored forecast (made at ingest, :data:`DEFAULT_STEPS` ahead) answers
+    when ``steps`` is None or its horizon; any other ``steps``, or a site whose
+    forecast is pending or missing, is computed now. ``source`` says which.
+
+    Raises
+    ------
+    KeyError
+        The site is not in the store or has no epoch.
+    """
+    stored = stored_forecast(store, site_id)
+    if stored is not None and steps in (None, stored.get("horizon")):
+        return {**stored, "source": "stored"}
+    return {**site_forecast(store, site_id, steps=steps or DEFAULT_STEPS), "source": "computed"}
 
 
 def forecast_series(forecast: Mapping[str, Any], feature: str = "h1_longest_length") -> Any:

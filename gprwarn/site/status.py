@@ -31,7 +31,7 @@ from gprwarn.core import (
 from gprwarn.feature_names import DISTANCE_NAMES, EXTRA_NAMES, FEATURE_NAMES
 from gprwarn.formatting import iso_time
 from gprwarn.plainfile import jsonable
-from gprwarn.store import Store
+from gprwarn.store import EpochSummary, Store
 
 #: Every key of a :func:`site_status` row, in order: each row has all of them,
 #: None where the site's state leaves one unknown (a monitoring tool's schema must
@@ -57,6 +57,8 @@ STATUS_KEYS: tuple[str, ...] = (
     "n_missing",
     "n_region",
     "source",
+    "critical_in",
+    "forecast",
 )
 
 #: The stored per-epoch features, in order: the fourteen of Table 1, the
@@ -102,6 +104,44 @@ def blank_status(site_id: str | None, level: str, reason: str) -> dict[str, Any]
     row: dict[str, Any] = dict.fromkeys(STATUS_KEYS)
     row.update(site_id=site_id, level=level, reason=reason, findings=[])
     return row
+
+
+#: The layout of a stored forecast this gprwarn reads (:mod:`gprwarn.site.forecast`).
+FORECAST_VERSION = 1
+#: The key of a forecast ingest has marked out of date and not yet replaced.
+PENDING = "pending"
+
+
+def current_forecast(summary: EpochSummary) -> dict[str, Any] | None:
+    """The forecast an epoch's row holds, when it is a complete one made at that epoch.
+
+    None where there is none, where ingest has marked it pending (the history
+    changed and the new one is not stored yet) or where it was made at another
+    epoch: never a forecast of a history that is no longer the site's.
+    """
+    f = summary.forecast
+    if not f or PENDING in f or f.get("version") != FORECAST_VERSION:
+        return None
+    return f if f.get("origin_ns") == summary.time_ns else None
+
+
+def critical_in_text(forecast: Mapping[str, Any] | None) -> str:
+    """The epochs to CRITICAL of a forecast in a few words (``status``'s ``forecast``)."""
+    if forecast is None:
+        return "no forecast"
+    n, low, high = forecast.get("critical_in"), forecast.get("low"), forecast.get("high")
+    if n is None:
+        reason = str(forecast.get("reason", ""))
+        if reason.startswith("too few epochs"):
+            return "too few epochs"
+        return f"not within {forecast.get('horizon')} epochs"
+    if n == 0:
+        return "CRITICAL now"
+    spread = "" if low is None or high is None or low == high == n else f" ({low}-{high})"
+    method = {"lssvm": "LS-SVM", "inverse_velocity": "inverse velocity"}.get(
+        str(forecast.get("method")), str(forecast.get("method"))
+    )
+    return f"CRITICAL in {n} epoch{'s' * (n != 1)}{spread}, {method}"
 
 
 #: ``WarningSettings.extra`` key of a site founded, as asked, on an epoch without event 0.
@@ -180,6 +220,15 @@ def site_status(
         level, findings = worst([level, founding.level]), [*findings, founding.to_dict()]
     reason = reason_of(findings, "longest H1 bar within its noise band")
     out.update(level=level.name, reason=reason, findings=jsonable(findings))
+    # The epochs to red, for a site at WARNING (a CRITICAL one is there: 0).
+    if level == Level.WARNING:
+        forecast = current_forecast(summary)
+        out.update(
+            critical_in=None if forecast is None else forecast.get("critical_in"),
+            forecast=critical_in_text(forecast),
+        )
+    elif level == Level.CRITICAL:
+        out.update(critical_in=0, forecast="CRITICAL now")
     return out
 
 
