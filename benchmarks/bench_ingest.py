@@ -12,7 +12,11 @@ and gives the ratio:
 - one epoch: ``ingest_file`` of a one-epoch, 42-block region file into an
   existing site, in-process (start-up excluded), against the same epoch with
   dense ripser on the full distance matrix in place of our barcodes (the naive
-  reference; its answer is identical for 42 blocks, checked below).
+  reference; its answer is identical for 42 blocks, checked below). Without
+  the site's forecast, which ingest makes after the commit: the next rows set
+  the same ingest with its forecast beside it, in wall time and in the time
+  the write lock is held (the forecast's own transaction included), over
+  histories of 3 to 41 epochs (median 22).
 - batch: 1,000 one-epoch files (10 sites x 100 epochs) with ``--jobs 2``
   against ``--jobs 1``, and the re-run of the same batch, where every file is
   recognised by its hash and nothing is recomputed.
@@ -23,13 +27,17 @@ Timings are noisy on a shared machine: the table also prints ``uptime``.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -105,6 +113,25 @@ def _status_store(root: Path, sites: int, epochs: int) -> Path:
     return db
 
 
+def _lock_timer(store: Any) -> list[float]:
+    """Times every write transaction of ``store`` takes from then on (seconds, appended)."""
+    held: list[float] = []
+    transaction = store.transaction
+
+    @contextmanager
+    def timed(*args: Any, **kwargs: Any) -> Iterator[None]:
+        started = math.inf
+        try:
+            with transaction(*args, **kwargs):
+                started = time.perf_counter()  # the lock is taken at the transaction's start
+                yield
+        finally:  # after the commit, which releases it
+            held.append(max(time.perf_counter() - started, 0.0))
+
+    store.transaction = timed
+    return held
+
+
 def _dense_barcodes(points: np.ndarray, maxdim: int = 1) -> list[np.ndarray]:
     from ripser import ripser
     from scipy.spatial.distance import pdist, squareform
@@ -147,20 +174,24 @@ def main() -> None:
             for i in range(n_one + 1)
         ]
 
-        def timed(db_name: str) -> tuple[float, float]:
+        def timed(db_name: str, forecast: bool = False) -> tuple[float, float, float]:
             with open_store(root / db_name) as store:
-                ingest_file(store, files[0], settings=settings)  # creates the site
-                ingest_file(store, files[1], settings=settings)  # warms imports and caches
-                walls, cpus = [], []
+                locked = _lock_timer(store)
+                for f in files[:2]:  # creates the site, warms imports and caches
+                    ingest_file(store, f, settings=settings, forecast=forecast)
+                walls, cpus, holds = [], [], []
                 for f in files[2:]:
+                    locked.clear()
                     started, cpu = time.perf_counter(), time.process_time()
-                    result = ingest_file(store, f, settings=settings)
+                    result = ingest_file(store, f, settings=settings, forecast=forecast)
                     walls.append(time.perf_counter() - started)
                     cpus.append(time.process_time() - cpu)
+                    holds.append(sum(locked))
                     assert result.stored == 1, result.line()
-            return statistics.median(walls), statistics.median(cpus)
+            return statistics.median(walls), statistics.median(cpus), statistics.median(holds)
 
         ours = timed("one.sqlite")
+        with_forecast = timed("forecast.sqlite", forecast=True)
         import gprwarn.topology as topology
 
         original = topology.barcodes
@@ -177,6 +208,12 @@ def main() -> None:
         rows.append((label, 1e3 * ours[0], "dense ripser", 1e3 * dense[0], "< 20"))
         label = "ingest one 42-block epoch, CPU time (ms)"
         rows.append((label, 1e3 * ours[1], "dense ripser", 1e3 * dense[1], "< 20"))
+        label = "ingest one epoch and forecast its site after the commit, wall (ms)"
+        rows.append((label, 1e3 * with_forecast[0], "no forecast", 1e3 * ours[0], ""))
+        label = "ingest one epoch and forecast its site after the commit, CPU time (ms)"
+        rows.append((label, 1e3 * with_forecast[1], "no forecast", 1e3 * ours[1], ""))
+        label = "write lock held per epoch, forecast included (ms)"
+        rows.append((label, 1e3 * with_forecast[2], "no forecast", 1e3 * ours[2], "+ < 20"))
 
         # ---- a batch of files
         per_site = args.files // 10

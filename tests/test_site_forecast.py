@@ -302,3 +302,18 @@ def test_set_forecast_keeps_one_forecast_per_site(any_store, tmp_path):
     got = [s.forecast for s in any_store.summaries("site-a")]
     assert [bool(g) for g in got] == [False, False, True, False, False, False]
     assert math.isnan(got[2]["x"])
+
+
+def test_a_batch_forecasts_each_changed_site_once_after_its_last_file(store_url, tmp_path):
+    from gprwarn.site.ingest import ingest_paths
+    from gprwarn.store import open_store
+
+    survey = site_survey(convergence=CLOSING)
+    for name, part in (("a", slice(0, 5)), ("b", slice(5, 9)), ("c", slice(9, 12))):
+        write_survey(_part(survey, part), tmp_path / "files" / f"{name}.nc")
+    results = ingest_paths(store_url, [tmp_path / "files"], settings=FAST)
+    assert [r.status for r in results] == [STORED] * 3
+    with open_store(store_url) as store:
+        stored = stored_forecast(store, "site-a")
+        assert stored is not None and stored["epochs"] == len(CLOSING)
+        assert all(s.forecast == {} for s in store.summaries("site-a")[:-1])

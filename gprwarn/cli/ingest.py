@@ -214,6 +214,9 @@ def _ingest(
         if bar is not None:
             bar.update(1, result.path)
 
+    def on_forecast_error(site_id: str, message: str) -> None:
+        click.echo(f"gprwarn ingest: site {site_id}: no forecast: {message}", err=True)
+
     started = time.perf_counter()
     code = EXIT_OK
     try:
@@ -228,6 +231,7 @@ def _ingest(
                     on_result=on_result,
                     position_sigma=position_sigma,
                     found_without_event_0=found_without_event_0,
+                    on_forecast_error=on_forecast_error,
                 )
         else:
             ingest_paths(
@@ -239,6 +243,7 @@ def _ingest(
                 on_result=on_result,
                 position_sigma=position_sigma,
                 found_without_event_0=found_without_event_0,
+                on_forecast_error=on_forecast_error,
             )
     except IngestInterrupted:
         code = EXIT_INTERRUPTED

@@ -729,6 +729,18 @@ def store_forecast(store: Store, site_id: str, token: str) -> bool:
     return True
 
 
+def refresh_forecast(store: Store, site_id: str) -> bool:
+    """Store the site's forecast if ingest left it pending (:func:`mark_pending`).
+
+    What a batch runs once per changed site after its last file. Returns
+    whether a forecast was stored (False: none pending, or another writer's
+    newer one pending meanwhile, which that writer stores).
+    """
+    latest = store.latest([site_id])
+    token = latest[0].forecast.get(PENDING) if latest else None
+    return token is not None and store_forecast(store, site_id, str(token))
+
+
 def forecast_of(store: Store, site_id: str, *, steps: int | None = None) -> dict[str, Any]:
     """The forecast ``gprwarn forecast`` shows: the stored one where it answers, else computed.
 

@@ -38,7 +38,7 @@ from gprwarn.core import WarningSettings
 from gprwarn.exceptions import IngestInterrupted, PlainFileError, StoreError, SurveyError
 from gprwarn.formatting import iso_time
 from gprwarn.site.assess import reevaluate
-from gprwarn.site.forecast import mark_pending, store_forecast
+from gprwarn.site.forecast import mark_pending, refresh_forecast, store_forecast
 from gprwarn.site.lifeline import die_with_parent, forkserver_environment, hold_lifeline
 from gprwarn.site.records import epoch_record, new_site, reference_diagrams, region_positions
 from gprwarn.site.status import FOUNDED_WITHOUT_EVENT_0
@@ -215,6 +215,7 @@ def ingest_file(
     defer_new_site: bool = False,
     position_sigma: float | None = None,
     found_without_event_0: bool = False,
+    forecast: bool = True,
 ) -> FileResult:
     """Ingest one survey file in one transaction; never raises for a bad file.
 
@@ -239,6 +240,11 @@ def ingest_file(
         Without it such a file is rejected while its site does not exist, so
         that whichever process gets there first, a site is only ever founded on
         its event 0 (:func:`_founding_settings`).
+    forecast
+        After the commit, compute and store the site's forecast
+        (:func:`gprwarn.site.forecast.store_forecast`). False only marks it
+        pending, for a caller that forecasts each site once at the end of a
+        batch (:func:`ingest_paths` does).
     """
     name = os.fspath(path)
     settings = settings or WarningSettings()
@@ -295,7 +301,9 @@ def ingest_file(
                 )
             except _SiteChanged:
                 continue
-            return result if token is None else _forecast(store, result, token)
+            if token is None or not forecast:
+                return result
+            return _forecast(store, result, token)
         raise _Rejected(f"{name}: site_id: site {survey.site_id!r} kept changing; try again")
     except _Rejected as exc:
         return FileResult(name, REJECTED, site_id=survey.site_id, message=exc.message)
@@ -591,6 +599,7 @@ def ingest_paths(
     on_result: Callable[[FileResult], None] | None = None,
     position_sigma: float | None = None,
     found_without_event_0: bool = False,
+    on_forecast_error: Callable[[str, str], None] | None = None,
 ) -> list[FileResult]:
     """Ingest files, directories and globs into the store at ``db``.
 
@@ -609,6 +618,10 @@ def ingest_paths(
     found_without_event_0
         Let a file without an event-0 epoch found a new site (see
         :func:`ingest_file`); it is still tried last, after the batch's others.
+    on_forecast_error
+        Called with a site and the reason when its forecast could not be made.
+        Each site a batch changed is forecast once, after its last file
+        (:func:`gprwarn.site.forecast.refresh_forecast`), not after every file.
 
     Returns
     -------
@@ -644,6 +657,7 @@ def ingest_paths(
         "settings": settings,
         "position_sigma": position_sigma,
         "found_without_event_0": found_without_event_0,
+        "forecast": False,
     }
     try:
         with _first_interrupt_stops() as stop:
@@ -651,11 +665,37 @@ def ingest_paths(
                 _serial(db_path, options, files, done, stop)
             else:
                 _parallel_batch(db_path, jobs, options, files, done, stop)
+            if not stop.is_set():
+                changed = sorted({r.site_id for r in results if r.site_id and r.changed})
+                _forecast_sites(db_path, changed, on_forecast_error, stop)
     except KeyboardInterrupt:
         raise IngestInterrupted(results, list(remaining)) from None
     if stop.is_set():
         raise IngestInterrupted(results, list(remaining))
     return results
+
+
+def _forecast_sites(
+    db_path: str,
+    site_ids: Sequence[str],
+    on_error: Callable[[str, str], None] | None,
+    stop: threading.Event,
+) -> None:
+    """Each changed site's forecast, once, after the batch (an interrupted batch leaves
+    the rest pending: they show no forecast until the next ingest)."""
+    if not site_ids:
+        return
+    with open_store(db_path) as store:
+        for site_id in site_ids:
+            if stop.is_set():
+                return
+            try:
+                refresh_forecast(store, site_id)
+            except StoreError:
+                raise
+            except Exception as exc:  # numerical: the epochs are stored all the same
+                if on_error is not None:
+                    on_error(site_id, f"{type(exc).__name__}: {exc}")
 
 
 def _serial(
