@@ -38,6 +38,12 @@ CROWN_LIMIT = 1.0
 #: Frame-error campaign: seed of the errors (one stream per file, from its name).
 FRAME_SEED = 14
 
+#: The forecast issue's targets (#15), for the shipped method.
+TARGET_FORECAST_MAE = 1.0
+TARGET_FORECAST_SAFE = 0.8
+#: Epochs ahead the forecasts look (what ingest stores).
+FORECAST_STEPS = 5
+
 #: The issue's targets.
 TARGET_DETECTION = 0.95
 TARGET_FALSE_ALARM = 0.01
@@ -293,6 +299,71 @@ def two_key_text(ev: object, sequences: list) -> list[str]:
         f"CRITICAL before the crown has moved {CROWN_LIMIT:g} m: {crown_ok} of {crown_total} "
         f"collapsing sequences: **{'met' if crown_ok == crown_total else 'not met'}**."
     )
+    return lines
+
+
+def forecast_text(test: dict, train: dict | None) -> list[str]:
+    """The forecasts-of-red section: the held-out table, the training one, the verdict."""
+    from gprwarn.learn import evaluate as ev
+
+    shipped = test[ev.SHIPPED_FORECAST]
+    lines = [
+        "At every epoch of every collapsing sequence from its first WARNING up to the "
+        "epoch before its first CRITICAL (the shipped level, `two_key`), the site's "
+        "forecast (`gprwarn.site.forecast`, what ingest stores, "
+        f"{FORECAST_STEPS} epochs ahead) from the history up to that epoch alone: the "
+        "forecast epoch of the first CRITICAL against the one that came. Methods: "
+        "`lssvm` (the features forecast by `FeatureForecaster`, judged by the site's own "
+        "rules and model), `inverse_velocity` (Fukuzono's linear 1/v on the ring's "
+        "convergence, refused within noise or without acceleration), `combination` (the "
+        "earlier of the two where both give a number, else the one that does: what "
+        "`critical_in` shows) and `naive` (every feature carried on by its last change, "
+        "judged by the same rules). A forecast without a number within the horizon "
+        f"counts as red {FORECAST_STEPS + 1} epochs ahead (its error is at least that), "
+        "safe only when red came later. Warned: the sequences in which the method put a "
+        "number on red at an epoch before red came, of those with a first CRITICAL.",
+        "",
+        "Held-out campaign:",
+        "",
+        ev.forecast_table(test),
+        "",
+    ]
+    if train is not None:
+        lines += [
+            "Training campaign (`build/campaigns/train`; where the shipped method was "
+            "chosen, before the held-out campaign was looked at):",
+            "",
+            ev.forecast_table(train),
+            "",
+        ]
+    beats = [
+        m
+        for m in ("inverse_velocity", "naive")
+        if not shipped.mae < test[m].mae  # NaN never beats
+    ]
+    checks = [
+        (
+            f"MAE <= {TARGET_FORECAST_MAE:g} epoch",
+            shipped.mae <= TARGET_FORECAST_MAE,
+            f"{shipped.mae:.2f}",
+        ),
+        (
+            f">= {100 * TARGET_FORECAST_SAFE:g} % safe forecasts",
+            shipped.safe >= TARGET_FORECAST_SAFE,
+            f"{100 * shipped.safe:.1f} %",
+        ),
+        (
+            "lower MAE than inverse velocity and naive",
+            not beats,
+            f"{shipped.mae:.2f} against {test['inverse_velocity'].mae:.2f} and "
+            f"{test['naive'].mae:.2f}",
+        ),
+    ]
+    lines += [
+        f"Shipped (`{ev.SHIPPED_FORECAST}`) against the targets, held out:",
+        "",
+        *(f"- {name}: {'met' if ok else '**not met**'} ({value})" for name, ok, value in checks),
+    ]
     return lines
 
 
@@ -680,6 +751,12 @@ def main() -> None:
         help="another model scored beside the shipped one when the file exists (built by "
         "scripts/build_default_model.py --input-version 2 --out build/models/inputs_v2.json)",
     )
+    parser.add_argument(
+        "--train-campaign",
+        type=Path,
+        default=ROOT / "build" / "campaigns" / "train",
+        help="the default model's training campaign (diagnosis, the forecast method's choice)",
+    )
     args = parser.parse_args()
 
     specs = plan(**CAMPAIGN)
@@ -702,7 +779,7 @@ def main() -> None:
     )
     seconds = time.perf_counter() - start
     training = None
-    train_dir = ROOT / "build" / "campaigns" / "train"
+    train_dir = args.train_campaign
     if (train_dir / "campaign.json").is_file():  # the default model's campaign, for the diagnosis
         training = load_sequences([str(train_dir)], jobs=args.jobs)
     plot = args.docs / "evaluation_lead_time.png"
@@ -713,6 +790,15 @@ def main() -> None:
         frame_error_files(args.campaign, args.campaign.parent / "test-frame"), jobs=args.jobs
     )
     framed = ev.evaluate_sequences(model, framed_sequences)
+    forecasts = ev.forecast_scores(
+        model, sequences, result.levels["two_key"], steps=FORECAST_STEPS
+    )
+    train_forecasts = None
+    if training is not None:
+        trained = ev.evaluate_sequences(model, training)
+        train_forecasts = ev.forecast_scores(
+            model, training, trained.levels["two_key"], steps=FORECAST_STEPS
+        )
 
     info = model.info
     point = model.operating_point
@@ -829,6 +915,10 @@ def main() -> None:
         *verdict(result),
         "",
         *candidate_text(result, model, candidate, args.candidate),
+        "## Forecasts of red: how many more surveys until CRITICAL",
+        "",
+        *forecast_text(forecasts, train_forecasts),
+        "",
         "## Every method",
         "",
         ev.summary_table(result),

@@ -174,3 +174,36 @@ def test_a_candidate_is_scored_beside_the_model_with_its_own_two_keys():
         for a, b in zip(result.levels[mine], result.levels[theirs], strict=True):
             np.testing.assert_array_equal(a, b)
         assert result.scores[theirs].imminent_critical == result.scores[mine].imminent_critical
+
+
+def test_forecast_scores_by_hand(monkeypatch):
+    import gprwarn.site.forecast as site_forecast
+
+    falling = make_sequence("collapse", 2, epochs=10)
+    quiet = make_sequence("quiet", 5, epochs=10)
+    levels = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2, 2])  # amber from 3, red at 6
+    made_at = []
+
+    def fake(reference, history, rules, *, level_now, steps):
+        t = len(history) - 1
+        made_at.append(t)
+        return {
+            "critical_in": 6 - t,  # exact
+            "methods": {
+                "lssvm": {"critical_in": None},  # red taken as 6 epochs ahead: t + 6
+                "inverse_velocity": {"critical_in": 1},  # always the next epoch
+                "naive": {"critical_in": 9},  # beyond the horizon: as None
+            },
+        }
+
+    monkeypatch.setattr(site_forecast, "forecast_history", fake)
+    scores = ev.forecast_scores(None, [falling, quiet], [levels, np.zeros(10, dtype=int)])
+    assert made_at == [3, 4, 5]  # the collapsing sequence only, from amber to before red
+    exact, none, next_epoch = scores["combination"], scores["lssvm"], scores["inverse_velocity"]
+    assert (exact.mae, exact.safe, exact.warned, exact.sequences) == (0.0, 1.0, 1, 1)
+    assert none.errors == [3, 4, 5] and none.safe == 0.0 and none.answered == 0
+    assert none.warned == 0 and math.isnan(none.mae_answered)
+    assert next_epoch.errors == [2, 1, 0] and next_epoch.safe == 1.0
+    assert next_epoch.mae == pytest.approx(1.0) and next_epoch.answered == 3
+    assert scores["naive"].errors == none.errors
+    assert "| combination | 3 (3) | 0.00 |" in ev.forecast_table(scores)

@@ -224,9 +224,11 @@ def test_the_intervals_hold_the_truth_at_about_their_nominal_rate():
 def test_forecast_series_gives_the_band_of_one_feature():
     drops = [0.001 + 0.005 * t for t in range(8)]
     f = forecast_history(_reference(), _history(drops), [H1DropRule()], level_now=Level.WARNING)
-    steps, value, low, high = forecast_series(f)
-    assert steps == [1, 2, 3, 4, 5]
+    times, value, low, high = forecast_series(f)
+    assert times == [(7 + h) * DAY_NS for h in range(1, 6)]  # a day an epoch after epoch 7
     assert all(lo <= v <= hi for v, lo, hi in zip(value, low, high, strict=True))
+    _, drop, _, _ = forecast_series(f, "drop")
+    assert drop == pytest.approx([drops[-1] + 0.005 * h for h in range(1, 6)], abs=1e-9)
 
 
 # ---------------------------------------------------------------- the store

@@ -552,3 +552,153 @@ def plot_lead_specificity(ev: Evaluation, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------- forecasts of red
+
+#: The forecast methods scored (:mod:`gprwarn.site.forecast`), the shipped one first.
+FORECAST_METHODS = ("combination", "lssvm", "inverse_velocity", "naive")
+#: The name of the shipped answer (``critical_in``) among them.
+SHIPPED_FORECAST = "combination"
+assert SHIPPED_FORECAST in FORECAST_METHODS
+
+
+@dataclass(frozen=True)
+class ForecastScore:
+    """How one method forecast the epoch of the first CRITICAL.
+
+    A forecast is made at every epoch of a collapsing sequence from its first
+    WARNING up to the epoch before its first CRITICAL (the shipped level,
+    ``two_key``), from the history up to that epoch alone. A forecast with no
+    number within the horizon counts as red one epoch beyond it (the least
+    it can have meant): its error is at least that, and it is safe only when
+    red did come later than the horizon.
+
+    Attributes
+    ----------
+    forecasts
+        Forecasts scored (epochs).
+    answered
+        Of them, those with a number within the horizon.
+    mae
+        Mean absolute error of the forecast epoch of red, in epochs.
+    mae_answered
+        The same over the answered forecasts only.
+    safe
+        Share of forecasts that put red no later than it came.
+    warned
+        Sequences in which the method forecast red (a number) at some epoch
+        before red, of ``sequences``.
+    sequences
+        Collapsing sequences with a first CRITICAL (after the reference).
+    """
+
+    method: str
+    forecasts: int
+    answered: int
+    mae: float
+    mae_answered: float
+    safe: float
+    warned: int
+    sequences: int
+    errors: list[int] = field(default_factory=list)
+
+
+def forecast_scores(
+    model: Any,
+    sequences: Sequence[SiteSequence],
+    levels: Sequence[npt.NDArray[np.int64]],
+    *,
+    steps: int = 5,
+    settings: Any = None,
+) -> dict[str, ForecastScore]:
+    """Score each forecast method on the collapsing sequences (:class:`ForecastScore`).
+
+    ``levels`` are the shipped levels of every sequence (``two_key``); the
+    collapsing sequences are those :func:`gprwarn.learn.labels.collapse_from_truth`
+    finds a collapse in. The forecasts judge predicted epochs by the rules a site made by
+    ``gprwarn ingest`` has: the core's and ``model``'s.
+    """
+    from gprwarn.core import Level, WarningSettings, build_rules
+    from gprwarn.learn.rule import LearnedRule
+    from gprwarn.site.forecast import forecast_history
+
+    rules = [*build_rules(settings or WarningSettings()), LearnedRule(model)]
+    # per method: (error in epochs, safe, answered) of every forecast
+    scored: dict[str, list[tuple[int, bool, bool]]] = {m: [] for m in FORECAST_METHODS}
+    warned = dict.fromkeys(FORECAST_METHODS, 0)
+    n_sequences = 0
+    for seq, lv in zip(sequences, levels, strict=True):
+        collapse = labels.collapse_from_truth(
+            seq.truth,
+            opening_height=seq.opening_height,
+            reference=seq.reference_index,
+            source=seq.source,
+        )
+        if collapse is None:
+            continue
+        after = np.arange(len(lv)) > seq.reference_index
+        red = np.flatnonzero(after & (lv >= 2))
+        if red.size == 0:
+            continue
+        n_sequences += 1
+        actual = int(red[0])
+        first_amber = int(np.flatnonzero(after & (lv >= 1))[0])
+        seen = dict.fromkeys(FORECAST_METHODS, False)
+        for t in range(first_amber, actual):
+            f = forecast_history(
+                seq.reference,
+                seq.observations[: t + 1],
+                rules,
+                level_now=Level(int(lv[t])),
+                steps=steps,
+            )
+            for m in FORECAST_METHODS:
+                n = f["critical_in"] if m == SHIPPED_FORECAST else f["methods"][m]["critical_in"]
+                if n is not None and n > steps:
+                    n = None
+                predicted = t + (steps + 1 if n is None else int(n))
+                scored[m].append((abs(predicted - actual), predicted <= actual, n is not None))
+                seen[m] |= n is not None
+        for m in FORECAST_METHODS:
+            warned[m] += seen[m]
+    out = {}
+    for m in FORECAST_METHODS:
+        errors = [e for e, _, _ in scored[m]]
+        numbered = [e for e, _, a in scored[m] if a]
+        out[m] = ForecastScore(
+            method=m,
+            forecasts=len(errors),
+            answered=len(numbered),
+            mae=float(np.mean(errors)) if errors else math.nan,
+            mae_answered=float(np.mean(numbered)) if numbered else math.nan,
+            safe=float(np.mean([s for _, s, _ in scored[m]])) if errors else math.nan,
+            warned=warned[m],
+            sequences=n_sequences,
+            errors=errors,
+        )
+    return out
+
+
+def forecast_table(scores: dict[str, ForecastScore]) -> str:
+    """One row per forecast method (markdown)."""
+    header = (
+        "method",
+        "forecasts (with a number)",
+        "MAE, epochs",
+        "MAE of those with a number",
+        "safe (red no later than it came)",
+        "sequences warned of red before it came",
+    )
+    rows = [
+        (
+            m,
+            f"{s.forecasts} ({s.answered})",
+            _num(s.mae),
+            _num(s.mae_answered),
+            _pct(s.safe),
+            f"{s.warned} of {s.sequences}",
+        )
+        for m, s in scores.items()
+    ]
+    return markdown_table(header, rows)

@@ -759,12 +759,20 @@ def forecast_of(store: Store, site_id: str, *, steps: int | None = None) -> dict
     return {**site_forecast(store, site_id, steps=steps or DEFAULT_STEPS), "source": "computed"}
 
 
-def forecast_series(forecast: Mapping[str, Any], feature: str = "h1_longest_length") -> Any:
-    """One feature's forecast as ``(steps, value, low, high)`` lists, for a chart's band."""
+def forecast_series(
+    forecast: Mapping[str, Any], feature: str = "h1_longest_length"
+) -> tuple[list[int], list[float | None], list[float | None], list[float | None]]:
+    """One feature's forecast as ``(times_ns, value, low, high)``, for a chart's band.
+
+    ``forecast`` as :func:`stored_forecast` or :func:`forecast_of` give it;
+    ``feature`` one of :data:`FORECAST_FEATURES`, or ``"drop"`` for the
+    relative drop of the longest H1 bar. Empty lists for a forecast without
+    steps (too few epochs).
+    """
     steps = forecast.get("steps") or []
-    rows = [s["features"][feature] for s in steps]
+    rows = [s["drop"] if feature == "drop" else s["features"][feature] for s in steps]
     return (
-        [s["step"] for s in steps],
+        [int(s["time_ns"]) for s in steps],
         [r["value"] for r in rows],
         [r["low"] for r in rows],
         [r["high"] for r in rows],
