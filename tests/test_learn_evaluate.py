@@ -188,22 +188,24 @@ def test_forecast_scores_by_hand(monkeypatch):
         t = len(history) - 1
         made_at.append(t)
         return {
-            "critical_in": 6 - t,  # exact
             "methods": {
-                "lssvm": {"critical_in": None},  # red taken as 6 epochs ahead: t + 6
-                "inverse_velocity": {"critical_in": 1},  # always the next epoch
-                "naive": {"critical_in": 9},  # beyond the horizon: as None
+                "lssvm": {"critical_in": 6 - t if t > 3 else None},  # exact from epoch 4 on
+                "inverse_velocity": {"critical_in": 1 if t < 5 else 9},  # 9: beyond the horizon
+                "naive": {"critical_in": None},  # red taken as 6 epochs ahead: t + 6
             },
         }
 
     monkeypatch.setattr(site_forecast, "forecast_history", fake)
     scores = ev.forecast_scores(None, [falling, quiet], [levels, np.zeros(10, dtype=int)])
     assert made_at == [3, 4, 5]  # the collapsing sequence only, from amber to before red
-    exact, none, next_epoch = scores["combination"], scores["lssvm"], scores["inverse_velocity"]
-    assert (exact.mae, exact.safe, exact.warned, exact.sequences) == (0.0, 1.0, 1, 1)
+    # red at 6; t = 3, 4, 5
+    ls, iv, none = scores["lssvm"], scores["inverse_velocity"], scores["naive"]
+    assert ls.errors == [3, 0, 0] and ls.answered == 2 and ls.safe == pytest.approx(2 / 3)
+    assert ls.mae_answered == 0.0 and ls.warned == 1 and ls.sequences == 1
+    assert iv.errors == [2, 1, 5] and iv.answered == 2 and iv.safe == pytest.approx(2 / 3)
     assert none.errors == [3, 4, 5] and none.safe == 0.0 and none.answered == 0
     assert none.warned == 0 and math.isnan(none.mae_answered)
-    assert next_epoch.errors == [2, 1, 0] and next_epoch.safe == 1.0
-    assert next_epoch.mae == pytest.approx(1.0) and next_epoch.answered == 3
-    assert scores["naive"].errors == none.errors
-    assert "| combination | 3 (3) | 0.00 |" in ev.forecast_table(scores)
+    # the earlier of the two where both give a number: 1 (t=3), min(2, 1) (t=4), 1 (t=5)
+    both = scores["combination"]
+    assert both.errors == [2, 1, 0] and both.safe == 1.0 and both.mae == pytest.approx(1.0)
+    assert "| combination | 3 (3) | 1.00 |" in ev.forecast_table(scores)

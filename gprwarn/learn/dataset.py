@@ -105,7 +105,8 @@ def load_sequences(
     settings = settings or WarningSettings()
     with tempfile.TemporaryDirectory(prefix="gprwarn-learn-") as tmp:
         store_path = db or os.path.join(tmp, "scratch.sqlite")
-        results = ingest_paths(store_path, files, settings=settings, jobs=jobs)
+        # No forecasts: nothing reads them here, and they would cost seconds per site.
+        results = ingest_paths(store_path, files, settings=settings, jobs=jobs, forecast=False)
         rejected = [r.message for r in results if r.status == REJECTED]
         if rejected:
             raise ValueError("; ".join(rejected))

@@ -72,6 +72,7 @@ from gprwarn.core import Level, relative_drop
 from gprwarn.formatting import markdown_table
 from gprwarn.learn import labels
 from gprwarn.learn.dataset import SiteSequence
+from gprwarn.site.forecast import SHIPPED
 
 #: The study's collapse boundary: the longest H1 bar 0.6 % below the natural state.
 STUDY_DROP = 0.006
@@ -558,9 +559,10 @@ def plot_lead_specificity(ev: Evaluation, path: str) -> None:
 
 #: The forecast methods scored (:mod:`gprwarn.site.forecast`), the shipped one first.
 FORECAST_METHODS = ("combination", "lssvm", "inverse_velocity", "naive")
+#: The methods a forecast carries (``combination``, the earlier of the first two, is not).
+METHODS_FORECAST = ("lssvm", "inverse_velocity", "naive")
 #: The name of the shipped answer (``critical_in``) among them.
-SHIPPED_FORECAST = "combination"
-assert SHIPPED_FORECAST in FORECAST_METHODS
+SHIPPED_FORECAST = SHIPPED
 
 
 @dataclass(frozen=True)
@@ -653,10 +655,11 @@ def forecast_scores(
                 level_now=Level(int(lv[t])),
                 steps=steps,
             )
+            numbers = {m: _within(f["methods"][m]["critical_in"], steps) for m in METHODS_FORECAST}
+            both = [n for m in ("lssvm", "inverse_velocity") if (n := numbers[m]) is not None]
+            numbers["combination"] = min(both, default=None)
             for m in FORECAST_METHODS:
-                n = f["critical_in"] if m == SHIPPED_FORECAST else f["methods"][m]["critical_in"]
-                if n is not None and n > steps:
-                    n = None
+                n = numbers[m]
                 predicted = t + (steps + 1 if n is None else int(n))
                 scored[m].append((abs(predicted - actual), predicted <= actual, n is not None))
                 seen[m] |= n is not None
@@ -678,6 +681,10 @@ def forecast_scores(
             errors=errors,
         )
     return out
+
+
+def _within(n: int | None, steps: int) -> int | None:
+    return n if n is not None and n <= steps else None
 
 
 def forecast_table(scores: dict[str, ForecastScore]) -> str:

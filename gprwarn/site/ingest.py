@@ -600,6 +600,7 @@ def ingest_paths(
     position_sigma: float | None = None,
     found_without_event_0: bool = False,
     on_forecast_error: Callable[[str, str], None] | None = None,
+    forecast: bool = True,
 ) -> list[FileResult]:
     """Ingest files, directories and globs into the store at ``db``.
 
@@ -622,6 +623,9 @@ def ingest_paths(
         Called with a site and the reason when its forecast could not be made.
         Each site a batch changed is forecast once, after its last file
         (:func:`gprwarn.site.forecast.refresh_forecast`), not after every file.
+    forecast
+        False: leave the changed sites' forecasts pending (a scratch store for
+        training or evaluation, which never reads them).
 
     Returns
     -------
@@ -665,7 +669,7 @@ def ingest_paths(
                 _serial(db_path, options, files, done, stop)
             else:
                 _parallel_batch(db_path, jobs, options, files, done, stop)
-            if not stop.is_set():
+            if forecast and not stop.is_set():
                 changed = sorted({r.site_id for r in results if r.site_id and r.changed})
                 _forecast_sites(db_path, changed, on_forecast_error, stop)
     except KeyboardInterrupt:
