@@ -209,3 +209,14 @@ def test_forecast_scores_by_hand(monkeypatch):
     both = scores["combination"]
     assert both.errors == [2, 1, 0] and both.safe == 1.0 and both.mae == pytest.approx(1.0)
     assert "| combination | 3 (3) | 1.00 |" in ev.forecast_table(scores)
+
+
+def test_a_forecast_of_too_few_epochs_counts_as_no_number(monkeypatch):
+    import gprwarn.site.forecast as site_forecast
+
+    falling = make_sequence("collapse", 2, epochs=10)
+    levels = np.array([0, 0, 1, 1, 2, 2, 2, 2, 2, 2])  # amber from 2, red at 4
+    monkeypatch.setattr(site_forecast, "forecast_history", lambda *a, **k: {"methods": {}})
+    scores = ev.forecast_scores(None, [falling], [levels], steps=5)
+    for s in scores.values():  # red taken as 6 ahead: 8 and 9 against 4
+        assert s.errors == [4, 5] and s.answered == 0 and s.safe == 0.0 and s.warned == 0

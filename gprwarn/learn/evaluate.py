@@ -655,7 +655,11 @@ def forecast_scores(
                 level_now=Level(int(lv[t])),
                 steps=steps,
             )
-            numbers = {m: _within(f["methods"][m]["critical_in"], steps) for m in METHODS_FORECAST}
+            said = f["methods"]  # empty with too few epochs: no number from any method
+            numbers = {
+                m: _within(said[m]["critical_in"] if m in said else None, steps)
+                for m in METHODS_FORECAST
+            }
             both = [n for m in ("lssvm", "inverse_velocity") if (n := numbers[m]) is not None]
             numbers["combination"] = min(both, default=None)
             for m in FORECAST_METHODS:
