@@ -312,16 +312,21 @@ def forecast_text(test: dict, train: dict | None) -> list[str]:
         "epoch before its first CRITICAL (the shipped level, `two_key`), the site's "
         "forecast (`gprwarn.site.forecast`, what ingest stores, "
         f"{FORECAST_STEPS} epochs ahead) from the history up to that epoch alone: the "
-        "forecast epoch of the first CRITICAL against the one that came. Methods: "
+        "forecast epoch of the first CRITICAL against the one that came. The shipped "
+        f"method (`critical_in`) is `{ev.SHIPPED_FORECAST}`, the smallest MAE on the "
+        "training campaign (below); it cannot beat itself. Methods: "
         "`lssvm` (the features forecast by `FeatureForecaster`, judged by the site's own "
         "rules and model), `inverse_velocity` (Fukuzono's linear 1/v on the ring's "
         "convergence, refused within noise or without acceleration), `combination` (the "
-        "earlier of the two where both give a number, else the one that does: what "
-        "`critical_in` shows) and `naive` (every feature carried on by its last change, "
+        "earlier of the two where both give a number, else the one that does) and "
+        "`naive` (every feature carried on by its last change, "
         "judged by the same rules). A forecast without a number within the horizon "
         f"counts as red {FORECAST_STEPS + 1} epochs ahead (its error is at least that), "
         "safe only when red came later. Warned: the sequences in which the method put a "
-        "number on red at an epoch before red came, of those with a first CRITICAL.",
+        "number on red at an epoch before red came, of those with a first CRITICAL. "
+        "The LS-SVM needs 6 epochs of history and red mostly comes within a few epochs "
+        "of amber, early in a sequence: it rarely has the epochs to answer; inverse "
+        "velocity rarely sees 3 accelerating velocities beyond their noise before red.",
         "",
         "Held-out campaign:",
         "",
@@ -339,7 +344,7 @@ def forecast_text(test: dict, train: dict | None) -> list[str]:
     beats = [
         m
         for m in ("inverse_velocity", "naive")
-        if not shipped.mae < test[m].mae  # NaN never beats
+        if m == ev.SHIPPED_FORECAST or not shipped.mae < test[m].mae  # NaN never beats
     ]
     checks = [
         (

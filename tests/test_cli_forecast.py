@@ -59,7 +59,7 @@ def test_forecast_json_has_its_keys_and_one_step_an_epoch(sites):
     assert out["site_id"] == "warn" and out["source"] == "stored"
     assert out["epochs"] == len(WARNING_SITE) and out["level_now"] == "WARNING"
     assert [s["step"] for s in out["steps"]] == [1, 2, 3, 4, 5]
-    assert set(out["methods"]) == {"lssvm", "inverse_velocity", "naive"}
+    assert set(out["methods"]) == {"lssvm", "inverse_velocity", "naive", "combination"}
     for step in out["steps"]:
         bound = step["features"]["h1_longest_length"]
         assert bound["low"] <= bound["value"] <= bound["high"]
@@ -82,8 +82,10 @@ def test_a_critical_site_is_critical_in_0_and_a_short_one_has_too_few_epochs(sit
     crit = _forecast(sites, "crit")
     assert (crit["critical_in"], crit["method"]) == (0, "observed")
     short = _forecast(sites, "short")
-    assert short["critical_in"] is None and short["steps"] == []
-    assert short["reason"].startswith("too few epochs (3 stored, 6 needed)")
+    assert short["steps"] == []  # no LS-SVM table below 6 epochs
+    assert short["methods"]["lssvm"]["reason"] == "too few epochs (3 stored, 6 needed)"
+    assert short["methods"]["lssvm"]["critical_in"] is None
+    assert short["critical_in"] == short["methods"]["naive"]["critical_in"]
 
 
 def test_forecast_table_names_the_answer_and_each_method(sites):
@@ -112,7 +114,8 @@ def test_status_gives_the_stored_epochs_to_critical_of_a_warning_site(sites):
     assert rows["warn"]["critical_in"] == stored["critical_in"]
     assert rows["warn"]["forecast"]
     assert (rows["crit"]["critical_in"], rows["crit"]["forecast"]) == (0, "CRITICAL now")
-    assert (rows["short"]["critical_in"], rows["short"]["forecast"]) == (None, "too few epochs")
+    short = _forecast(sites, "short")
+    assert rows["short"]["critical_in"] == short["critical_in"]
     assert (rows["quiet"]["critical_in"], rows["quiet"]["forecast"]) == (None, None)
     text = _run("status", "--db", str(sites), "warn").stdout
     assert f"; forecast: {rows['warn']['forecast']}" in text

@@ -12,6 +12,7 @@ from gprwarn.core import H1DropRule, Level, NoiseBand, Observation, Reference, W
 from gprwarn.site.forecast import (
     DEFAULT_STEPS,
     PENDING,
+    SHIPPED,
     forecast_history,
     forecast_series,
     inverse_velocity,
@@ -126,8 +127,9 @@ def test_the_velocity_noise_is_the_measurements_own():
 
 
 def test_too_few_epochs_give_no_number():
+    # A flat drop: the naive trend sees no CRITICAL, and the LS-SVM needs 6 epochs.
     f = forecast_history(
-        _reference(), _history([0.0, 0.01, 0.02, 0.03]), [H1DropRule()], level_now=Level.WARNING
+        _reference(), _history([0.03, 0.03, 0.03, 0.03]), [H1DropRule()], level_now=Level.WARNING
     )
     assert f["critical_in"] is None
     assert f["steps"] == []
@@ -157,8 +159,8 @@ def test_a_linear_drop_implies_the_level_the_drop_rule_gives_it():
     assert f["methods"]["lssvm"]["critical_in"] == 3
     assert f["methods"]["naive"]["critical_in"] == 3
     assert f["methods"]["inverse_velocity"]["critical_in"] is None  # no movement stored
-    assert (f["critical_in"], f["method"]) == (3, "lssvm")
-    assert "inverse velocity" in f["reason"]
+    assert f["methods"]["combination"]["critical_in"] == 3  # LS-SVM alone
+    assert (f["critical_in"], f["method"]) == (3, SHIPPED)
 
 
 def test_a_quiet_site_is_not_critical_within_the_horizon():
@@ -183,10 +185,11 @@ def test_the_inverse_velocity_on_the_movement_channel_gives_the_failure_epoch():
     assert iv["critical_in"] == 4
     assert iv["failure_in_days"] == pytest.approx(8.0, abs=1e-6)  # two days an epoch
     assert iv["velocity_noise"] == pytest.approx(1e-4, rel=1e-6)
-    assert (f["critical_in"], f["method"]) == (4, "inverse_velocity")
+    assert f["methods"]["combination"]["critical_in"] == 4
+    assert f["critical_in"] == f["methods"][SHIPPED]["critical_in"]
 
 
-def test_the_earlier_of_two_methods_is_shipped():
+def test_the_combination_is_the_earlier_of_two_methods():
     drops = [0.001 + 0.005 * t for t in range(9)]  # the drop rule: CRITICAL in 4 epochs
     conv = _linear_inverse_velocity(10.0, -1.0, 9)  # inverse velocity: failure in 2
     f = forecast_history(
@@ -197,8 +200,9 @@ def test_the_earlier_of_two_methods_is_shipped():
     )
     assert f["methods"]["lssvm"]["critical_in"] == 4
     assert f["methods"]["inverse_velocity"]["critical_in"] == 2
-    assert (f["critical_in"], f["method"]) == (2, "inverse_velocity")
-    assert "earlier" in f["reason"]
+    combined = f["methods"]["combination"]
+    assert combined["critical_in"] == 2 and "earlier" in combined["reason"]
+    assert f["critical_in"] == f["methods"][SHIPPED]["critical_in"] == 4  # the drop's trend
 
 
 @pytest.mark.slow

@@ -23,10 +23,14 @@ each from what the store keeps of the site's epochs:
     Every feature carried on by its last change; the same rules judge the
     path. A baseline, with no range.
 
-The shipped answer (:data:`SHIPPED`) is the earlier of the LS-SVM's and the
-inverse velocity's where both give one (a warning should not wait for the
-slower of two honest estimates), else whichever gives one; the choice and
-its figures are in docs/EVALUATION.md, set on the training campaign.
+``combination``
+    The earlier of the LS-SVM's and the inverse velocity's answers where both
+    give one (a warning should not wait for the slower of two estimates),
+    else whichever gives one.
+
+The shipped answer, ``critical_in``, is one of them (:data:`SHIPPED`), the one
+with the smallest error on the training campaign; the figures of every method
+on the held-out campaign are in docs/EVALUATION.md.
 
 The features are forecast as stored, except the longest H1 bar: an epoch
 that missed blocks is compared with the reference on the same blocks, so its
@@ -88,9 +92,11 @@ VELOCITY_Z = 2.0
 #: Fewest velocities the inverse-velocity line is fitted on.
 MIN_VELOCITIES = 3
 #: The methods, in the order they are shown.
-METHODS: tuple[str, ...] = ("lssvm", "inverse_velocity", "naive")
-#: What ``critical_in`` is taken from: the earlier of LS-SVM and inverse velocity.
-SHIPPED = "combination"
+METHODS: tuple[str, ...] = ("lssvm", "inverse_velocity", "naive", "combination")
+#: What ``critical_in`` is taken from: the method with the smallest mean absolute
+#: error on the training campaign (docs/EVALUATION.md): the naive last trend,
+#: since the LS-SVM needs more epochs than most sites have between amber and red.
+SHIPPED = "naive"
 
 
 def _z(coverage: float = COVERAGE) -> float:
@@ -466,12 +472,12 @@ def _within(value: int | None, steps: int) -> int | None:
 
 
 def _combine(methods: Mapping[str, dict[str, Any]], steps: int) -> tuple[dict[str, Any], str]:
-    """The shipped answer: the earlier of LS-SVM and inverse velocity, and why."""
+    """The combination: the earlier of LS-SVM and inverse velocity, and why."""
     ls, iv = methods["lssvm"], methods["inverse_velocity"]
     have = [m for m in (ls, iv) if _within(m["critical_in"], steps) is not None]
     if not have:
         return (
-            _method(SHIPPED, None, None, None, "not within the horizon"),
+            _method("combination", None, None, None, "not within the horizon"),
             f"neither LS-SVM ({ls['reason']}) nor inverse velocity ({iv['reason']}) "
             f"sees CRITICAL within {steps} epochs",
         )
@@ -491,7 +497,7 @@ _LABELS = {
     "lssvm": "LS-SVM",
     "inverse_velocity": "inverse velocity",
     "naive": "naive last trend",
-    SHIPPED: "combination",
+    "combination": "combination",
     "observed": "observed",
 }
 
@@ -558,55 +564,23 @@ def forecast_history(
         "reason": "",
     }
     critical_now = level_now == Level.CRITICAL
-    if len(history) < need:
+    if len(history) < 2:
         if critical_now:
             out.update(critical_in=0, low=0, high=0, method="observed", reason="CRITICAL now")
         else:
             out["reason"] = f"too few epochs ({len(history)} stored, {need} needed)"
         return out
     matrix = _feature_matrix(reference, history)
-    paths = _lssvm_paths(matrix, steps)
-    point_levels = _levels(rules, reference, history, paths.point, level_now)
-    worse = _levels(rules, reference, history, _bound_path(paths, True), level_now)
-    better = _levels(rules, reference, history, _bound_path(paths, False), level_now)
-    band = drop_band(reference, history[-1])
-    for h in range(steps):
-        features = {
-            name: {
-                "value": _num(paths.point[h, j]),
-                "low": _num(paths.low[h, j]),
-                "high": _num(paths.high[h, j]),
-            }
-            for j, name in enumerate(FORECAST_FEATURES)
-        }
-        length = features["h1_longest_length"]
-        drop = {
-            key: _drop_of(length[bound], reference)
-            for key, bound in (("value", "value"), ("low", "high"), ("high", "low"))
-        }
-        out["steps"].append(
-            {
-                "step": h + 1,
-                "time_ns": history[-1].time_ns + (h + 1) * _step_ns(history),
-                "level": point_levels[h].name,
-                "level_low": better[h].name,
-                "level_high": worse[h].name,
-                "features": features,
-                "drop": drop,
-                "critical_drop": None if band is None else critical_factor * band[1],
-            }
+    methods: dict[str, dict[str, Any]] = {}
+    if len(history) >= need:
+        out["steps"], methods["lssvm"] = _lssvm_forecast(
+            reference, history, rules, matrix, level_now, steps, critical_factor
         )
-    first, low, high = (_first_critical(x) for x in (point_levels, worse, better))
-    chosen = ", ".join(f"{n} {c}" for n, c in zip(FORECAST_FEATURES, paths.chosen, strict=True))
-    ls_reason = (
-        f"first predicted CRITICAL at step {first}"
-        if first is not None
-        else f"no predicted CRITICAL within {steps} epochs"
-    )
-    methods = {
-        "lssvm": _method("lssvm", first, low, high, ls_reason, models=chosen),
-        "inverse_velocity": _inverse_velocity_method(history, steps),
-    }
+    else:
+        reason = f"too few epochs ({len(history)} stored, {need} needed)"
+        methods["lssvm"] = _method("lssvm", None, None, None, reason, models="")
+    # Inverse velocity and the naive trend need fewer epochs than the forecaster.
+    methods["inverse_velocity"] = _inverse_velocity_method(history, steps)
     naive_levels = _levels(rules, reference, history, _naive_path(matrix, steps), level_now)
     naive = _first_critical(naive_levels)
     methods["naive"] = _method(
@@ -622,15 +596,74 @@ def forecast_history(
     if critical_now:
         out.update(critical_in=0, low=0, high=0, method="observed", reason="CRITICAL now")
         return out
-    best, why = _combine(methods, steps)
+    combined, why = _combine(methods, steps)
+    methods["combination"] = {**combined, "method": "combination", "reason": why}
+    best = methods[SHIPPED]
+    if SHIPPED != "combination":
+        why = f"{_label(SHIPPED)} (the smallest error on the training campaign): {best['reason']}"
+    if best["critical_in"] is None and len(history) < need:
+        # Say first what a person can do about it: wait for more surveys.
+        why = f"too few epochs ({len(history)} stored, {need} needed) for the LS-SVM; {why}"
     out.update(
         critical_in=_within(best["critical_in"], steps),
         low=best["low"],
         high=best["high"],
-        method=best["method"] if best["critical_in"] is not None else SHIPPED,
+        method=SHIPPED,
         reason=why,
     )
     return out
+
+
+def _lssvm_forecast(
+    reference: Reference,
+    history: Sequence[Observation],
+    rules: Sequence[Rule],
+    matrix: FloatArray,
+    level_now: Level,
+    steps: int,
+    critical_factor: float,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The forecast table (one object per future epoch) and the LS-SVM's answer."""
+    paths = _lssvm_paths(matrix, steps)
+    point_levels = _levels(rules, reference, history, paths.point, level_now)
+    worse = _levels(rules, reference, history, _bound_path(paths, True), level_now)
+    better = _levels(rules, reference, history, _bound_path(paths, False), level_now)
+    band = drop_band(reference, history[-1])
+    table = []
+    for h in range(steps):
+        features = {
+            name: {
+                "value": _num(paths.point[h, j]),
+                "low": _num(paths.low[h, j]),
+                "high": _num(paths.high[h, j]),
+            }
+            for j, name in enumerate(FORECAST_FEATURES)
+        }
+        length = features["h1_longest_length"]
+        drop = {
+            key: _drop_of(length[bound], reference)
+            for key, bound in (("value", "value"), ("low", "high"), ("high", "low"))
+        }
+        table.append(
+            {
+                "step": h + 1,
+                "time_ns": history[-1].time_ns + (h + 1) * _step_ns(history),
+                "level": point_levels[h].name,
+                "level_low": better[h].name,
+                "level_high": worse[h].name,
+                "features": features,
+                "drop": drop,
+                "critical_drop": None if band is None else critical_factor * band[1],
+            }
+        )
+    first, low, high = (_first_critical(x) for x in (point_levels, worse, better))
+    chosen = ", ".join(f"{n} {c}" for n, c in zip(FORECAST_FEATURES, paths.chosen, strict=True))
+    reason = (
+        f"first predicted CRITICAL at step {first}"
+        if first is not None
+        else f"no predicted CRITICAL within {steps} epochs"
+    )
+    return table, _method("lssvm", first, low, high, reason, models=chosen)
 
 
 def _drop_of(length: float | None, reference: Reference) -> float | None:

@@ -138,9 +138,11 @@ def critical_in_text(forecast: Mapping[str, Any] | None) -> str:
     if n == 0:
         return "CRITICAL now"
     spread = "" if low is None or high is None or low == high == n else f" ({low}-{high})"
-    method = {"lssvm": "LS-SVM", "inverse_velocity": "inverse velocity"}.get(
-        str(forecast.get("method")), str(forecast.get("method"))
-    )
+    method = {
+        "lssvm": "LS-SVM",
+        "inverse_velocity": "inverse velocity",
+        "naive": "last trend",
+    }.get(str(forecast.get("method")), str(forecast.get("method")))
     return f"CRITICAL in {n} epoch{'s' * (n != 1)}{spread}, {method}"
 
 
