@@ -174,3 +174,49 @@ def test_a_candidate_is_scored_beside_the_model_with_its_own_two_keys():
         for a, b in zip(result.levels[mine], result.levels[theirs], strict=True):
             np.testing.assert_array_equal(a, b)
         assert result.scores[theirs].imminent_critical == result.scores[mine].imminent_critical
+
+
+def test_forecast_scores_by_hand(monkeypatch):
+    import gprwarn.site.forecast as site_forecast
+
+    falling = make_sequence("collapse", 2, epochs=10)
+    quiet = make_sequence("quiet", 5, epochs=10)
+    levels = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2, 2])  # amber from 3, red at 6
+    made_at = []
+
+    def fake(reference, history, rules, *, level_now, steps):
+        t = len(history) - 1
+        made_at.append(t)
+        return {
+            "methods": {
+                "lssvm": {"critical_in": 6 - t if t > 3 else None},  # exact from epoch 4 on
+                "inverse_velocity": {"critical_in": 1 if t < 5 else 9},  # 9: beyond the horizon
+                "naive": {"critical_in": None},  # red taken as 6 epochs ahead: t + 6
+            },
+        }
+
+    monkeypatch.setattr(site_forecast, "forecast_history", fake)
+    scores = ev.forecast_scores(None, [falling, quiet], [levels, np.zeros(10, dtype=int)])
+    assert made_at == [3, 4, 5]  # the collapsing sequence only, from amber to before red
+    # red at 6; t = 3, 4, 5
+    ls, iv, none = scores["lssvm"], scores["inverse_velocity"], scores["naive"]
+    assert ls.errors == [3, 0, 0] and ls.answered == 2 and ls.safe == pytest.approx(2 / 3)
+    assert ls.mae_answered == 0.0 and ls.warned == 1 and ls.sequences == 1
+    assert iv.errors == [2, 1, 5] and iv.answered == 2 and iv.safe == pytest.approx(2 / 3)
+    assert none.errors == [3, 4, 5] and none.safe == 0.0 and none.answered == 0
+    assert none.warned == 0 and math.isnan(none.mae_answered)
+    # the earlier of the two where both give a number: 1 (t=3), min(2, 1) (t=4), 1 (t=5)
+    both = scores["combination"]
+    assert both.errors == [2, 1, 0] and both.safe == 1.0 and both.mae == pytest.approx(1.0)
+    assert "| combination | 3 (3) | 1.00 |" in ev.forecast_table(scores)
+
+
+def test_a_forecast_of_too_few_epochs_counts_as_no_number(monkeypatch):
+    import gprwarn.site.forecast as site_forecast
+
+    falling = make_sequence("collapse", 2, epochs=10)
+    levels = np.array([0, 0, 1, 1, 2, 2, 2, 2, 2, 2])  # amber from 2, red at 4
+    monkeypatch.setattr(site_forecast, "forecast_history", lambda *a, **k: {"methods": {}})
+    scores = ev.forecast_scores(None, [falling], [levels], steps=5)
+    for s in scores.values():  # red taken as 6 ahead: 8 and 9 against 4
+        assert s.errors == [4, 5] and s.answered == 0 and s.safe == 0.0 and s.warned == 0

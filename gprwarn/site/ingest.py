@@ -38,6 +38,7 @@ from gprwarn.core import Reference, WarningSettings
 from gprwarn.exceptions import IngestInterrupted, PlainFileError, StoreError, SurveyError
 from gprwarn.formatting import iso_time
 from gprwarn.site.assess import reevaluate
+from gprwarn.site.forecast import mark_pending, refresh_forecast, store_forecast
 from gprwarn.site.lifeline import die_with_parent, forkserver_environment, hold_lifeline
 from gprwarn.site.records import (
     epoch_record,
@@ -82,6 +83,9 @@ class FileResult:
     message: str = ""
     breaches: tuple[str, ...] = ()
     detail: str = ""
+    #: Why the site's forecast could not be made after the file was stored
+    #: (the epochs are stored; the site shows no forecast until the next ingest).
+    forecast_error: str = ""
 
     @property
     def changed(self) -> bool:
@@ -106,6 +110,8 @@ class FileResult:
             parts.append(f"{self.replaced} replaced")
         if self.skipped:
             parts.append(f"{self.skipped} already stored, skipped")
+        if self.forecast_error:
+            parts.append(f"no forecast: {self.forecast_error}")
         return f"stored {self.path}: site {self.site_id}: {', '.join(parts)}"
 
 
@@ -215,6 +221,7 @@ def ingest_file(
     defer_new_site: bool = False,
     position_sigma: float | None = None,
     found_without_event_0: bool = False,
+    forecast: bool = True,
 ) -> FileResult:
     """Ingest one survey file in one transaction; never raises for a bad file.
 
@@ -239,6 +246,11 @@ def ingest_file(
         Without it such a file is rejected while its site does not exist, so
         that whichever process gets there first, a site is only ever founded on
         its event 0 (:func:`_founding_settings`).
+    forecast
+        After the commit, compute and store the site's forecast
+        (:func:`gprwarn.site.forecast.store_forecast`). False only marks it
+        pending, for a caller that forecasts each site once at the end of a
+        batch (:func:`ingest_paths` does).
     """
     name = os.fspath(path)
     settings = settings or WarningSettings()
@@ -283,7 +295,7 @@ def ingest_file(
                 for i in todo
             ]
             try:
-                return _commit(
+                result, token = _commit(
                     store,
                     survey,
                     site,
@@ -296,6 +308,9 @@ def ingest_file(
                 )
             except _SiteChanged:
                 continue
+            if token is None or not forecast:
+                return result
+            return _forecast(store, result, token)
         raise _Rejected(f"{name}: site_id: site {survey.site_id!r} kept changing; try again")
     except _Rejected as exc:
         return FileResult(name, REJECTED, site_id=survey.site_id, message=exc.message)
@@ -448,6 +463,24 @@ def _changed_variables(store: Store, site: SiteRecord, survey: Any, index: int) 
     return changed or [f"block_id/{coords} (blocks outside the site's region)"]
 
 
+def _forecast(store: Store, result: FileResult, token: str) -> FileResult:
+    """The site's forecast stored after the file's commit (:func:`store_forecast`).
+
+    Outside the file's transaction: the forecaster's fit takes a few hundred
+    milliseconds, which the write lock must not be held for. The file's
+    epochs are stored whatever happens here; a forecast that fails leaves
+    the site without one (never a stale one), and says why.
+    """
+    assert result.site_id is not None
+    try:
+        store_forecast(store, result.site_id, token)
+    except StoreError:
+        raise
+    except Exception as exc:  # a numerical failure must not turn a stored file into a failure
+        return dataclasses.replace(result, forecast_error=f"{type(exc).__name__}: {exc}")
+    return result
+
+
 def _commit(
     store: Store,
     survey: Any,
@@ -458,7 +491,8 @@ def _commit(
     name: str,
     content_hash: str,
     replace: bool,
-) -> FileResult:
+) -> tuple[FileResult, str | None]:
+    """Store the file's new epochs and assess them; also the forecast token, if any changed."""
     # The site's lock: on a server store, writers of other sites go on meanwhile.
     with store.transaction(site.site_id):
         current = store.get_site(site.site_id)
@@ -483,11 +517,14 @@ def _commit(
                     raise _Rejected(_conflict(store, site, name, survey, index, other))
                 replaced += 1
             fresh.append(r)
+        token = None
         if fresh:
             store.put_epochs(fresh, replace=replace)
             reevaluate(store, site, since_ns=min(r.time_ns for r in fresh))
+            # The history changed: no forecast made before it may be shown as current.
+            token = mark_pending(store, site.site_id)
         store.record_file(content_hash, name, site.site_id, len(times))
-    return FileResult(
+    result = FileResult(
         name,
         STORED,
         site_id=site.site_id,
@@ -495,6 +532,7 @@ def _commit(
         replaced=replaced,
         skipped=len(times) - len(fresh),
     )
+    return result, token
 
 
 # ---------------------------------------------------------------- a batch
@@ -590,6 +628,8 @@ def ingest_paths(
     on_result: Callable[[FileResult], None] | None = None,
     position_sigma: float | None = None,
     found_without_event_0: bool = False,
+    on_forecast_error: Callable[[str, str], None] | None = None,
+    forecast: bool = True,
 ) -> list[FileResult]:
     """Ingest files, directories and globs into the store at ``db``.
 
@@ -608,6 +648,13 @@ def ingest_paths(
     found_without_event_0
         Let a file without an event-0 epoch found a new site (see
         :func:`ingest_file`); it is still tried last, after the batch's others.
+    on_forecast_error
+        Called with a site and the reason when its forecast could not be made.
+        Each site a batch changed is forecast once, after its last file
+        (:func:`gprwarn.site.forecast.refresh_forecast`), not after every file.
+    forecast
+        False: leave the changed sites' forecasts pending (a scratch store for
+        training or evaluation, which never reads them).
 
     Returns
     -------
@@ -643,6 +690,7 @@ def ingest_paths(
         "settings": settings,
         "position_sigma": position_sigma,
         "found_without_event_0": found_without_event_0,
+        "forecast": False,
     }
     try:
         with _first_interrupt_stops() as stop:
@@ -650,11 +698,37 @@ def ingest_paths(
                 _serial(db_path, options, files, done, stop)
             else:
                 _parallel_batch(db_path, jobs, options, files, done, stop)
+            if forecast and not stop.is_set():
+                changed = sorted({r.site_id for r in results if r.site_id and r.changed})
+                _forecast_sites(db_path, changed, on_forecast_error, stop)
     except KeyboardInterrupt:
         raise IngestInterrupted(results, list(remaining)) from None
     if stop.is_set():
         raise IngestInterrupted(results, list(remaining))
     return results
+
+
+def _forecast_sites(
+    db_path: str,
+    site_ids: Sequence[str],
+    on_error: Callable[[str, str], None] | None,
+    stop: threading.Event,
+) -> None:
+    """Each changed site's forecast, once, after the batch (an interrupted batch leaves
+    the rest pending: they show no forecast until the next ingest)."""
+    if not site_ids:
+        return
+    with open_store(db_path) as store:
+        for site_id in site_ids:
+            if stop.is_set():
+                return
+            try:
+                refresh_forecast(store, site_id)
+            except StoreError:
+                raise
+            except Exception as exc:  # numerical: the epochs are stored all the same
+                if on_error is not None:
+                    on_error(site_id, f"{type(exc).__name__}: {exc}")
 
 
 def _serial(
