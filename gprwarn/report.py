@@ -606,6 +606,31 @@ _STYLE = (
 )
 
 
+def stored_overlay(store: Store, site_id: str) -> ForecastOverlay | None:
+    """The site's stored forecast of the longest H1 bar as a :class:`ForecastOverlay`.
+
+    None where the site has no current forecast or it has no steps (too few
+    epochs for the LS-SVM); the summary line says the epochs to CRITICAL,
+    the method and why (``gprwarn forecast`` gives the whole table).
+    """
+    from gprwarn.site.forecast import forecast_series, stored_forecast
+
+    forecast = stored_forecast(store, site_id)
+    if not forecast or not forecast.get("steps"):
+        return None
+    times, value, low, high = forecast_series(forecast)
+    if any(v is None for v in (*value, *low, *high)):
+        return None
+    critical_in = forecast.get("critical_in")
+    when = (
+        f"not within {forecast.get('horizon')} epochs"
+        if critical_in is None
+        else f"in {critical_in} epochs"
+    )
+    summary = f"CRITICAL expected {when} ({forecast.get('method')}: {forecast.get('reason')})"
+    return ForecastOverlay(times, value, low, high, summary)  # type: ignore[arg-type]
+
+
 def make_report(
     store: Store,
     site_id: str,

@@ -323,6 +323,23 @@ def test_a_forecast_is_drawn_after_the_latest_epoch_with_its_line(tmp_path, blas
         ForecastOverlay(times, value[:2, 0], low[:, 0], high[:, 0], "")
 
 
+def test_the_report_command_draws_the_stored_forecast(blast, tmp_path, figures):
+    """``gprwarn report`` draws what ``gprwarn forecast --json`` says is stored."""
+    db, _, _ = blast
+    stored = json.loads(_cli("forecast", "--db", str(db), "--json", "sample-blast20"))
+    assert stored["steps"], "the 21-epoch sample has enough epochs for the LS-SVM"
+    _cli("report", "--db", str(db), "-o", str(tmp_path / "r"), "sample-blast20")
+    page = (tmp_path / "r" / "index.html").read_text()
+    assert f"CRITICAL expected in {stored['critical_in']} epochs" in page
+    (drawn,) = [
+        line
+        for line in figures["longest_h1.png"].axes[0].get_lines()
+        if line.get_label() == "forecast"
+    ]
+    expected = [step["features"]["h1_longest_length"]["value"] for step in stored["steps"]]
+    np.testing.assert_allclose(np.asarray(drawn.get_ydata())[1:], expected)
+
+
 # ----------------------------------------------------------------- a real browser
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")

@@ -30,7 +30,8 @@ def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> 
     """A page of SITE for an engineer: DIR/index.html, its pictures and history.csv.
 
     The page opens on the latest level, its epoch's age, the drop against its
-    noise band and why; then the longest H1 bar over time, a per-epoch table,
+    noise band and why (and the stored forecast's epochs to CRITICAL); then the
+    longest H1 bar over time with the forecast and its band, a per-epoch table,
     the H1 count and the barcodes of the reference, the level changes and the
     latest epoch (docs/MONITORING.md, "The report").
 
@@ -40,9 +41,12 @@ def report(site: str, db: str | None, out_dir: str, epochs: tuple[str, ...]) -> 
     from gprwarn.cli.errors import one_line_errors
 
     with one_line_errors("report"):
-        from gprwarn.report import make_report
+        from gprwarn.report import make_report, stored_overlay
         from gprwarn.store import open_store
 
         with open_store(db, read_only=True) as store:
-            index = make_report(store, site, out_dir, epochs=list(epochs) or None)
+            overlay = stored_overlay(store, site) if store.get_site(site) else None
+            index = make_report(
+                store, site, out_dir, epochs=list(epochs) or None, forecast=overlay
+            )
     click.echo(f"wrote {index}")
