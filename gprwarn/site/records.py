@@ -507,11 +507,22 @@ def epoch_record(
         if reference.get("anchor_ids") is None
         else movement(survey, index, reference, epoch_positions)
     )
-    truth = {}
-    for name, values in survey.truth.items():
-        values = np.asarray(values)
-        if values.ndim == 1 and values.dtype.kind in "iufb":
-            truth[name] = float(values[index])
+    origin = (digest, source, content_hash)
+    return _record(survey, index, origin, epoch_positions, n_missing, diagrams, feats, moved)
+
+
+def _record(
+    survey: Any,
+    index: int,
+    origin: tuple[str, str, str],
+    region: npt.NDArray[np.float64],
+    n_missing: int,
+    diagrams: Any,
+    feats: dict[str, Any],
+    moved: dict[str, Any],
+) -> EpochRecord:
+    """The stored epoch: ``origin`` is (digest, source file, the file's content hash)."""
+    digest, source, content_hash = origin
     return EpochRecord(
         site_id=survey.site_id,
         time_ns=int(survey.times[index].astype("datetime64[ns]").astype(np.int64)),
@@ -520,11 +531,11 @@ def epoch_record(
         file_hash=content_hash,
         event=None if survey.events is None else int(survey.events[index]),
         sigma=survey.uncertainty(index),
-        region_positions=epoch_positions,
+        region_positions=region,
         n_missing=int(n_missing),
         diagrams=[np.asarray(d, dtype=np.float64) for d in diagrams[:2]],
         features={k: float(v) for k, v in feats.items()},
-        truth=truth,
+        truth=_truth(survey, index),
         movement={k: float(v) for k, v in moved.items()},
     )
 
@@ -599,20 +610,8 @@ def _untracked_epoch(
         reference_barcodes = reference_diagrams(site)
     if reference_barcodes is not None and len(cloud):
         feats.update(diagram_distances(diagrams, reference_barcodes))
-    return EpochRecord(
-        site_id=survey.site_id,
-        time_ns=int(survey.times[index].astype("datetime64[ns]").astype(np.int64)),
-        digest=digest,
-        source=source,
-        file_hash=content_hash,
-        event=None if survey.events is None else int(survey.events[index]),
-        sigma=survey.uncertainty(index),
-        region_positions=region,
-        n_missing=n_missing,
-        diagrams=[np.asarray(d, dtype=np.float64) for d in diagrams[:2]],
-        features={k: float(v) for k, v in feats.items()},
-        truth=_truth(survey, index),
-        movement={},
+    return _record(
+        survey, index, (digest, source, content_hash), region, n_missing, diagrams, feats, {}
     )
 
 
