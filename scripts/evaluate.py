@@ -14,9 +14,14 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gprwarn.formatting import markdown_table
+
+if TYPE_CHECKING:
+    from gprwarn.survey import Survey
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -379,41 +384,40 @@ def forecast_text(test: dict, train: dict | None) -> list[str]:
     return lines
 
 
-def frame_error_files(campaign: Path, out: Path) -> list[str]:
-    """The campaign's files with survey-frame errors (synth.frame), written once into ``out``."""
+def _derived_files(
+    campaign: Path, out: Path, seed: int, change: Callable[[Survey, int], Survey]
+) -> list[str]:
+    """The campaign's files changed by ``change``, written once into ``out``.
+
+    Each file gets its own stream, ``seed`` plus the CRC of its name, so a
+    file's copy does not depend on which others exist.
+    """
     import zlib
 
     from gprwarn.survey import read_survey, write_survey
-    from synth.frame import with_frame_errors
 
     out.mkdir(parents=True, exist_ok=True)
     files = []
     for path in sorted(campaign.glob("*.nc")):
         target = out / path.name
         if not target.exists():
-            seed = FRAME_SEED + zlib.crc32(path.stem.encode())
-            erred, _ = with_frame_errors(read_survey(path), seed)
-            write_survey(erred, target)
+            write_survey(change(read_survey(path), seed + zlib.crc32(path.stem.encode())), target)
         files.append(str(target))
     return files
+
+
+def frame_error_files(campaign: Path, out: Path) -> list[str]:
+    """The campaign's files with survey-frame errors (synth.frame), written once into ``out``."""
+    from synth.frame import with_frame_errors
+
+    return _derived_files(campaign, out, FRAME_SEED, lambda s, seed: with_frame_errors(s, seed)[0])
 
 
 def untracked_files(campaign: Path, out: Path) -> list[str]:
     """The campaign's files without block identities (synth.untracked), written into ``out``."""
-    import zlib
-
-    from gprwarn.survey import read_survey, write_survey
     from synth.untracked import without_identities
 
-    out.mkdir(parents=True, exist_ok=True)
-    files = []
-    for path in sorted(campaign.glob("*.nc")):
-        target = out / path.name
-        if not target.exists():
-            seed = UNTRACKED_SEED + zlib.crc32(path.stem.encode())
-            write_survey(without_identities(read_survey(path), seed), target)
-        files.append(str(target))
-    return files
+    return _derived_files(campaign, out, UNTRACKED_SEED, without_identities)
 
 
 def untracked_score(sequences: list) -> object:
