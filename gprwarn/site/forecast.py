@@ -193,16 +193,14 @@ def inverse_velocity(
     v = np.diff(x) / dt
     sv = np.sqrt((sd[1:] ** 2 + sd[:-1] ** 2) / 2) / dt
     tv = t[1:]
+
+    def refused(window: int, reason: str) -> InverseVelocity:
+        return InverseVelocity(None, None, None, float(v[-1]), float(sv[-1]), window, reason)
+
     significant = v > z_velocity * sv
     if not significant[-1]:
-        return InverseVelocity(
-            None,
-            None,
-            None,
-            float(v[-1]),
-            float(sv[-1]),
-            0,
-            f"velocity within noise ({v[-1]:.3g} against a noise of {sv[-1]:.3g} per unit)",
+        return refused(
+            0, f"velocity within noise ({v[-1]:.3g} against a noise of {sv[-1]:.3g} per unit)"
         )
     start = len(v) - 1
     while start > 0 and significant[start - 1]:
@@ -211,12 +209,7 @@ def inverse_velocity(
     window = slice(start, len(v))
     n = len(v) - start
     if n < min_velocities:
-        return InverseVelocity(
-            None,
-            None,
-            None,
-            float(v[-1]),
-            float(sv[-1]),
+        return refused(
             n,
             f"accelerating window too short ({n} velocities beyond noise, "
             f"{min_velocities} needed)",
@@ -233,14 +226,8 @@ def inverse_velocity(
         cov = cov * max(chi2, 1.0)
     se_b = math.sqrt(cov[1, 1])
     if not b < -z_velocity * se_b:
-        return InverseVelocity(
-            None,
-            None,
-            None,
-            float(v[-1]),
-            float(sv[-1]),
-            n,
-            f"not accelerating (1/v slope {b:.3g} per unit, standard error {se_b:.3g})",
+        return refused(
+            n, f"not accelerating (1/v slope {b:.3g} per unit, standard error {se_b:.3g})"
         )
     failure = -a / b
     grad = np.array([-1.0 / b, a / b**2])
