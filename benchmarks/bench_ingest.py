@@ -31,6 +31,7 @@ Timings are noisy on a shared machine: the table also prints ``uptime``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import statistics
@@ -51,7 +52,7 @@ from monitor_sites import site_survey
 
 from gprwarn.core import WarningSettings
 from gprwarn.site.ingest import ingest_file, ingest_paths
-from gprwarn.store import EpochRecord, open_store
+from gprwarn.store import open_store
 from gprwarn.survey import Survey, write_survey
 from synth.untracked import without_identities
 
@@ -98,20 +99,15 @@ def _status_store(root: Path, sites: int, epochs: int) -> Path:
             for e in range(epochs):
                 r = records[e % len(records)]
                 batch.append(
-                    EpochRecord(
+                    dataclasses.replace(
+                        r,
                         site_id=name,
                         time_ns=site.reference_ns + e * 86_400_000_000_000,
                         digest=f"{name}-{e}",
-                        source=r.source,
                         file_hash=f"{name}-{e}",
                         event=e,
-                        sigma=r.sigma,
-                        region_positions=r.region_positions,
-                        n_missing=r.n_missing,
-                        diagrams=r.diagrams,
-                        features=r.features,
-                        level=r.level,
-                        findings=r.findings,
+                        truth={},
+                        movement={},
                     )
                 )
             store.put_epochs(batch)

@@ -22,6 +22,7 @@ Timings are noisy on a shared machine: the table also prints ``uptime``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -44,7 +45,7 @@ from monitor_sites import site_survey
 
 from gprwarn.cli import main as gprwarn_main
 from gprwarn.site.ingest import ingest_file
-from gprwarn.store import EpochRecord, FileRecord, open_store
+from gprwarn.store import FileRecord, open_store
 from gprwarn.survey import Survey, write_survey
 
 GPRWARN = [sys.executable, "-m", "gprwarn"]
@@ -138,22 +139,14 @@ def _filler(root: Path) -> Callable[[str, int, int], float]:
                 for e in range(epochs):
                     r = records[e % len(records)]
                     batch.append(
-                        EpochRecord(
+                        dataclasses.replace(
+                            r,
                             site_id=name,
                             time_ns=site.reference_ns + e * DAY_NS,
                             digest=f"{name}-{e}",
                             source=f"/srv/gpr/{name}/{e:04d}.nc",
                             file_hash=f"{name}-{e}",
                             event=e,
-                            sigma=r.sigma,
-                            region_positions=r.region_positions,
-                            n_missing=r.n_missing,
-                            diagrams=r.diagrams,
-                            features=r.features,
-                            truth=r.truth,
-                            level=r.level,
-                            findings=r.findings,
-                            movement=r.movement,
                         )
                     )
                 store.put_epochs(batch)
