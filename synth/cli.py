@@ -13,7 +13,7 @@ from synth.blast import STUDY_PEAK_PRESSURE, Pulse
 from synth.campaign import campaign
 from synth.integrator import SimulationError
 from synth.scene import PRESETS, preset
-from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig
+from synth.stages import DEFAULT_CALIBRATION, PHYSICS, Epoch, RunConfig, with_physics
 
 
 @click.group()
@@ -57,6 +57,14 @@ def _on_terminal() -> bool:
 @click.option("--particle-radius", type=click.FloatRange(min=0, min_open=True), default=None)
 @click.option("--site-id", default="synth", show_default=True)
 @click.option(
+    "--physics",
+    type=click.Choice(sorted(PHYSICS)),
+    default="rigid",
+    show_default=True,
+    help="rigid: the shipped model; parallel-bond: bonds with a moment, rolling "
+    "resistance, settle phases ending on their tolerance (docs/SIMULATOR.md).",
+)
+@click.option(
     "--untracked",
     is_flag=True,
     help="Drop the block identities (block_tracking = none): each epoch's blocks "
@@ -74,6 +82,7 @@ def blast(
     missing: float,
     particle_radius: float | None,
     site_id: str,
+    physics: str,
     untracked: bool,
     out: Path,
 ) -> None:
@@ -88,6 +97,7 @@ def blast(
     config = RunConfig(
         blasts=blasts, pulse=Pulse(peak=peak_pressure, calibration=calibration), seed=seed
     )
+    scene, config = with_physics(physics, scene, config)
     bar_state: dict[str, object] = {}
 
     def progress(k: int, fraction: float) -> None:
@@ -108,7 +118,8 @@ def blast(
         click.echo(
             f"epoch {index:2d} (blast {e.event}): "
             f"crown displacement {e.crown_displacement:.4f} m, "
-            f"max {e.max_displacement:.4f} m, broken fraction {e.broken_fraction:.4f}"
+            f"max {e.max_displacement:.4f} m, broken fraction {e.broken_fraction:.4f}, "
+            f"settled in {e.settle_time:.2f} s" + ("" if e.settled else " (cap reached)")
         )
 
     try:

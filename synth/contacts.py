@@ -26,6 +26,15 @@ class ContactLaw:
     Contacts between disks of the same block take the rock's values
     (``*_same``), contacts across blocks the joint's (``*_diff``). The normal
     dashpot is ``c = 2 zeta sqrt(kn m_eff)`` on bonds and contacts alike.
+
+    Bonds carry a moment (Potyondy and Cundall's parallel bond): a rotational
+    spring ``kb = kn R_b^2 / 3``, the bending stiffness of a bond of width
+    ``2 R_b`` (``R_b = bond_radius`` times the smaller radius) whose normal
+    stiffness ``kn`` is spread evenly over it. ``bond_radius = 0`` gives bonds
+    without a moment. Contacts resist rolling (Iwashita and Oda's elastic-plastic
+    law, Ai et al. 2011's type C without its dashpot): a rotational spring
+    ``2.25 kn mu_r^2 R_eff^2`` capped at ``mu_r R_eff F_n``, ``mu_r`` being
+    ``rolling_friction`` and ``R_eff = r_i r_j / (r_i + r_j)``.
     """
 
     kn_same: float
@@ -35,6 +44,8 @@ class ContactLaw:
     ks_diff: float
     tan_diff: float
     damping_ratio: float = 0.0
+    bond_radius: float = 1.0
+    rolling_friction: float = 0.0
 
 
 @dataclass
@@ -91,6 +102,11 @@ class Pairs:
     fs: npt.NDArray[np.float64]  # shear force, along t = (-n_y, n_x)
     arm_i: npt.NDArray[np.float64]  # r_i / (r_i + r_j): lever arm per unit centre distance
     arm_j: npt.NDArray[np.float64]
+    kr: npt.NDArray[np.float64]  # rotational stiffness: the bond's bending or rolling spring
+    roll: npt.NDArray[np.float64]  # mu_r R_eff: rolling limit per unit normal force
+    mcap: npt.NDArray[np.float64]  # inf for a bond (its moment breaks it), 0 for a contact
+    bend: npt.NDArray[np.float64]  # 3 / R_b: a bond's tensile force per unit moment
+    ms: npt.NDArray[np.float64]  # moment on j (on i: -ms), incremental like fs
     peak: npt.NDArray[np.float64] | None = None  # highest bond utilisation, when tracked
 
     def __len__(self) -> int:
@@ -110,6 +126,9 @@ class Pairs:
         self.tan_phi[idx] = sub.tan_phi
         self.cohesion[idx] = sub.cohesion
         self.tension[idx] = sub.tension
+        self.ms[idx] = sub.ms
+        self.kr[idx] = sub.kr
+        self.mcap[idx] = sub.mcap
         if self.peak is not None and sub.peak is not None:
             self.peak[idx] = sub.peak
 
@@ -173,13 +192,20 @@ def build_pairs(
     cn = 2.0 * law.damping_ratio * np.sqrt(kn * m_eff)
 
     fs = np.zeros(len(keys))
+    ms = np.zeros(len(keys))
     if old is not None and len(old):
         old_keys = old.i * n + old.j
         at = np.searchsorted(old_keys, keys)
         at = np.minimum(at, len(old_keys) - 1)
         hit = old_keys[at] == keys
         fs[hit] = old.fs[at[hit]]
+        ms[hit] = old.ms[at[hit]]
     rsum = radius[i] + radius[j]
+    r_bond = law.bond_radius * np.minimum(radius[i], radius[j])
+    roll = law.rolling_friction * radius[i] * radius[j] / rsum
+    kr = np.where(bonded, kn * r_bond**2 / 3.0, 2.25 * kn * roll**2)
+    mcap = np.where(bonded, np.inf, 0.0)
+    bend = np.divide(3.0, r_bond, out=np.zeros(len(keys)), where=r_bond > 0)
     return Pairs(
         i,
         j,
@@ -195,6 +221,11 @@ def build_pairs(
         fs,
         radius[i] / rsum,
         radius[j] / rsum,
+        kr,
+        roll,
+        mcap,
+        bend,
+        ms,
     )
 
 
@@ -217,8 +248,11 @@ def pair_forces(
     Returns ``fx, fy, torque`` (length ``n``) and the indices (into ``pairs``)
     of the bonds that broke in this step. Normal force is positive in
     compression. The shear force is incremental (``dfs = -ks v_t dt``) and,
-    for contacts, capped by Coulomb friction; a bond breaks in tension when
-    ``-fn > tension`` and in shear when ``|fs| > cohesion + fn tan(phi)``.
+    for contacts, capped by Coulomb friction; so is the moment
+    (``dms = -kr (w_j - w_i) dt``, for contacts capped at ``mu_r R_eff fn``). A
+    bond breaks in tension when ``-fn + 3 |ms| / R_b > tension`` (the tensile
+    force at the edge of a bond of width ``2 R_b``) and in shear when
+    ``|fs| > cohesion + fn tan(phi)``.
     """
     if len(pairs) == 0:
         return np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(0, dtype=np.int64)
@@ -232,10 +266,11 @@ def pair_forces(
     i, j = pairs.i, pairs.j
     work: list[npt.NDArray[Any]] | None = pairs.__dict__.get("_work")
     if work is None or len(work[0]) != len(i):
-        floats: list[npt.NDArray[Any]] = [np.empty(len(i)) for _ in range(13)]
+        floats: list[npt.NDArray[Any]] = [np.empty(len(i)) for _ in range(16)]
         work = floats + [np.empty(len(i), bool) for _ in range(2)]
         pairs._work = work  # type: ignore[attr-defined]
-    dx, dy, dist, dvx, dvy, ri, rj, vn, vt, tmp, fn, fx_p, fy_p, touching, over = work
+    dx, dy, dist, dvx, dvy, ri, rj, vn, vt, tmp, fn, fx_p, fy_p, wi, wj, mlim = work[:16]
+    touching, over = work[16:]
     mul, sub = np.multiply, np.subtract
     px.take(j, mode="wrap", out=dx)
     dx -= px.take(i, mode="wrap", out=tmp)
@@ -252,6 +287,8 @@ def pair_forces(
     dvx -= vx.take(i, mode="wrap", out=tmp)
     vy.take(j, mode="wrap", out=dvy)
     dvy -= vy.take(i, mode="wrap", out=tmp)
+    w.take(i, mode="wrap", out=wi)
+    w.take(j, mode="wrap", out=wj)
     # Lever arms to the contact point split the centre distance in the ratio of
     # the radii, so the pair's forces and torques have zero net moment (angular
     # momentum is conserved even for a stretched bond).
@@ -261,8 +298,8 @@ def pair_forces(
     vn += mul(dvy, ny, out=tmp)
     mul(dvy, nx, out=vt)
     vt -= mul(dvx, ny, out=tmp)
-    vt -= mul(w.take(i, mode="wrap", out=tmp), ri, out=tmp)
-    vt -= mul(w.take(j, mode="wrap", out=tmp), rj, out=tmp)
+    vt -= mul(wi, ri, out=tmp)
+    vt -= mul(wj, rj, out=tmp)
     bonded = pairs.bonded
     # Loose rubble, and the benchmark's unbonded disks, have no bond to hold or break.
     any_bonded = bool(bonded.any())
@@ -278,35 +315,55 @@ def pair_forces(
     fs = pairs.fs
     fs -= vt
     fs *= touching
+    # The moment: a bond's bending spring or a contact's rolling spring, driven by
+    # the relative spin (the pair's common spin carries no moment).
+    ms = pairs.ms
+    wj -= wi
+    wj *= pairs.kr
+    wj *= dt
+    ms -= wj
+    ms *= touching
     # Contacts have zero cohesion, so this is also their Coulomb limit.
-    shear_limit = mul(np.maximum(fn, 0.0, out=dvy), pairs.tan_phi, out=dvy)
+    np.maximum(fn, 0.0, out=mlim)
+    shear_limit = mul(mlim, pairs.tan_phi, out=dvy)
     shear_limit += pairs.cohesion
+    mlim *= pairs.roll
+    mlim += pairs.mcap  # a bond's moment is not capped: it breaks the bond instead
     broke = _NONE
     if any_bonded:
         np.greater(np.abs(fs, out=tmp), shear_limit, out=over)
-        over |= np.greater(np.negative(fn, out=tmp), pairs.tension, out=touching)
+        # The tension at the bond's edge: normal force plus bending (Potyondy-Cundall).
+        tension = np.negative(fn, out=wi)
+        tension += mul(np.abs(ms, out=tmp), pairs.bend, out=tmp)
+        over |= np.greater(tension, pairs.tension, out=touching)
         over &= bonded
         if over.any():
             broke = np.flatnonzero(over)
     if any_bonded and pairs.peak is not None:
         # Utilisation of each bond's strength (1 = failure), for the blast-damage rule.
         with np.errstate(divide="ignore", invalid="ignore"):
-            u_t = np.where(fn < 0, -fn / pairs.tension, 0.0)
+            u_t = np.where(tension > 0, tension / pairs.tension, 0.0)
             u_s = np.abs(fs) / shear_limit
         u = np.where(bonded, np.fmax(u_t, u_s), 0.0)
         np.maximum(pairs.peak, np.nan_to_num(u, nan=0.0, posinf=1.0), out=pairs.peak)
     if broke.size:
         bonded[broke] = False
-        # A broken bond leaves a frictional contact: no tension, no cohesion.
+        # A broken bond leaves a frictional contact: no tension, no cohesion, and
+        # rolling resistance in place of the bond's moment.
         fn_b = np.where(gap[broke] > 0, fn[broke], 0.0)
         fn[broke] = fn_b
         shear_limit[broke] = np.maximum(fn_b, 0.0) * pairs.tan_phi[broke]
+        mlim[broke] = np.maximum(fn_b, 0.0) * pairs.roll[broke]
         pairs.cohesion[broke] = 0.0
         pairs.tension[broke] = 0.0
+        pairs.mcap[broke] = 0.0
+        pairs.kr[broke] = 2.25 * pairs.kn[broke] * pairs.roll[broke] ** 2
     # Intact bonds are inside their limit (else they broke): one clip serves all.
     # The limit is never negative, so this is np.clip without its dispatch cost.
     np.minimum(fs, shear_limit, out=fs)
     np.maximum(fs, np.negative(shear_limit, out=tmp), out=fs)
+    np.minimum(ms, mlim, out=ms)
+    np.maximum(ms, np.negative(mlim, out=tmp), out=ms)
     mul(fn, nx, out=fx_p)
     fx_p -= mul(fs, ny, out=tmp)
     mul(fn, ny, out=fy_p)
@@ -315,8 +372,11 @@ def pair_forces(
     fx -= np.bincount(i, fx_p, n)
     fy = np.bincount(j, fy_p, n)
     fy -= np.bincount(i, fy_p, n)
+    # Torques: the shear force at the contact point, and the moment (+ms on j, -ms on i).
     ri *= fs
+    ri += ms
     rj *= fs
+    rj -= ms
     tq = np.bincount(i, ri, n)
     tq += np.bincount(j, rj, n)
     np.negative(tq, out=tq)
@@ -330,7 +390,8 @@ def strain_energy(pairs: Pairs, px: npt.NDArray, py: npt.NDArray) -> float:
     touching = pairs.bonded | (gap > 0)
     en = 0.5 * pairs.kn * gap * gap
     es = 0.5 * pairs.fs**2 / np.where(pairs.ks > 0, pairs.ks, np.inf)
-    return float(np.sum(np.where(touching, en + es, 0.0)))
+    er = 0.5 * pairs.ms**2 / np.where(pairs.kr > 0, pairs.kr, np.inf)
+    return float(np.sum(np.where(touching, en + es + er, 0.0)))
 
 
 def gershgorin_omega2(
@@ -378,6 +439,10 @@ def gershgorin_omega2(
         (2, j, 0.0, as_[5]),
     ):
         rows[dof] += np.bincount(owner, kn * a_n * an_sum + ks * a_s * as_sum, n)
+    # The moment's spring acts on the relative spin: a_r = (-1/sqrt(I_i), 1/sqrt(I_j)).
+    ar_sum = 1.0 / sii + 1.0 / sij
+    rows[2] += np.bincount(i, pairs.kr / sii * ar_sum, n)
+    rows[2] += np.bincount(j, pairs.kr / sij * ar_sum, n)
     return float(rows.max()) if n else 0.0
 
 

@@ -117,6 +117,10 @@ class Model:
         self.pressure: Callable[[float], float] | None = None
         self.local_damping = 0.0
         self.spin_damping = 0.0  # 1/s, viscous decay rate of spin while settling
+        # Local damping per disk: with undamped_flight, 0 for the disks of a block in
+        # free flight (see _damped).
+        self.undamped_flight = False
+        self.damp = np.ones(n)
         self.t = 0.0
         self.steps = 0
         self.pair_steps = 0
@@ -184,7 +188,7 @@ class Model:
         self.bonds = bonds
         for name in (
             "px py r vx vy w mass inertia group ids free_x free_y free_w ext_fx ext_fy "
-            "dash_x dash_y"
+            "dash_x dash_y damp"
         ).split():
             setattr(self, name, getattr(self, name)[keep])
         lkeep = keep[self.load_ids]
@@ -283,15 +287,16 @@ class Model:
             m, inertia = self.mass[awake], self.inertia[awake]
             fxm, fym = self.free_x[awake], self.free_y[awake]
         if lam:
-            fx = fx - lam * np.abs(fx) * np.sign(vx)
-            fy = fy - lam * np.abs(fy) * np.sign(vy)
-            tq = tq - lam * np.abs(tq) * np.sign(w)
+            lam_d = lam * (self.damp if awake is None else self.damp[awake])
+            fx = fx - lam_d * np.abs(fx) * np.sign(vx)
+            fy = fy - lam_d * np.abs(fy) * np.sign(vy)
+            tq = tq - lam_d * np.abs(tq) * np.sign(w)
         vx = (vx + fx / m * dt) * fxm
         vy = (vy + fy / m * dt) * fym
         w = (w + tq / inertia * dt) * (self.free_w if awake is None else self.free_w[awake])
         if self.spin_damping:
-            # A free disk rolls forever on a flat floor (no rolling resistance in the
-            # contact law); decaying its spin lets friction bring rubble to rest.
+            # Without rolling resistance in the contact law a free disk rolls forever on
+            # a flat floor; decaying its spin lets friction bring rubble to rest.
             w = w * math.exp(-self.spin_damping * dt)
         if awake is None:
             self.vx, self.vy, self.w = vx, vy, w
@@ -306,7 +311,7 @@ class Model:
         self.t += dt
         self.steps += 1
 
-    _LOCAL = "px py vx vy w r mass inertia free_x free_y free_w ext_fx ext_fy dash_x dash_y"
+    _LOCAL = "px py vx vy w r mass inertia free_x free_y free_w ext_fx ext_fy dash_x dash_y damp"
 
     def _compact_substeps(self, awake_mask: npt.NDArray[np.bool_], n_sub: int) -> None:
         """``n_sub`` steps of the awake disks only, on compact copies of the arrays.
@@ -363,6 +368,26 @@ class Model:
             hit = np.bincount(i, awake[j], self.n) + np.bincount(j, awake[i], self.n)
             awake = awake | (hit > 0)
         return awake
+
+    def _damped(self) -> npt.NDArray[np.float64]:
+        """1 for the disks of a block touching another block or held, 0 for a block in flight.
+
+        Cundall's local damping opposes the unbalanced force, which for a falling
+        block is its weight: applied to it, 0.7 slows a free fall to 0.3 g, so a
+        block falling the opening's height took 3.4 s instead of 1.9 s and was
+        surveyed in mid-air. The damping stands in for energy lost in contacts; a
+        block touching nothing but itself loses none.
+        """
+        p = self.pairs
+        dist2 = (self.px[p.j] - self.px[p.i]) ** 2 + (self.py[p.j] - self.py[p.i]) ** 2
+        touching = p.bonded | (dist2 < p.rest**2)
+        cross = touching & (self.group[p.i] != self.group[p.j])
+        nb = int(self.group.max()) + 1 if self.n else 0
+        held = np.bincount(self.group[p.i[cross]], minlength=nb)
+        held += np.bincount(self.group[p.j[cross]], minlength=nb)
+        fixed = (self.free_x == 0) | (self.free_y == 0) | (self.ext_fx != 0) | (self.ext_fy != 0)
+        held += np.bincount(self.group[fixed], minlength=nb)
+        return (held[self.group] > 0).astype(np.float64)
 
     def _check(self, what: str) -> None:
         speed2 = self.vx**2 + self.vy**2
@@ -431,6 +456,8 @@ class Model:
                 self.sync_bonds()
                 self.pairs = self._rebuild(self.pairs)
                 self.dt = min(self.dt, self.stable_dt())
+            if self.local_damping and self.undamped_flight:
+                self.damp = self._damped()
             fx, fy, tq = self._forces(self.pairs)
             self.pair_steps += len(self.pairs)
             awake_mask = None

@@ -64,6 +64,8 @@ def simulate(
         "synth_peak_pressure": float(config.pulse.peak),
         "synth_calibration": float(config.pulse.calibration),
         "synth_k0": float(scene.lateral_stress_ratio),
+        "synth_bond_radius": float(scene.bond_radius),
+        "synth_rolling_friction": float(scene.rolling_friction),
         "synth_seed": int(config.seed),
         "synth_blasts": int(config.blasts),
     }

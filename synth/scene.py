@@ -101,6 +101,14 @@ class Scene:
     strength_cv
         Coefficient of variation of the bond strengths (lognormal), drawn from
         the run's seed, so seeds give different but statistically equal rock.
+    bond_radius
+        Width of a bond over the disk diameter (Potyondy and Cundall's radius
+        multiplier): it sets the bond's bending stiffness and strength; 0 gives
+        bonds without a moment.
+    rolling_friction
+        Rolling-resistance coefficient mu_r of contacts: the moment that stops a
+        disk rolling is ``mu_r R_eff F_n``. Rubble of angular blocks interlocks;
+        round disks without it roll like sand.
     """
 
     width: float = 140.0
@@ -118,6 +126,8 @@ class Scene:
     strength_cv: float = 0.1
     gravity: float = 9.81
     k0: float | None = DEFAULT_K0
+    bond_radius: float = 0.0
+    rolling_friction: float = 0.0
 
     @property
     def lateral_stress_ratio(self) -> float:

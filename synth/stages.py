@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -36,7 +36,11 @@ class RunConfig:
         Cundall local damping while settling (gravity, excavation, after blasts).
     spin_damping
         Viscous decay rate (1/s) of disk spin while settling, standing in for
-        rolling resistance so loose rubble comes to rest.
+        rolling resistance so loose rubble comes to rest (0 with the
+        parallel-bond physics, whose contacts resist rolling).
+    undamped_flight
+        Spare blocks in free flight the local damping (which would slow their
+        fall to 0.3 g).
     dynamic_damping
         Cundall local damping during a blast's dynamic window (0: the wave
         travels undamped; energy leaves through the dashpots).
@@ -57,6 +61,7 @@ class RunConfig:
     seed: int = 0
     local_damping: float = 0.7
     spin_damping: float = 20.0
+    undamped_flight: bool = False
     dynamic_damping: float = 0.0
     damping_ratio: float = 0.05
     dt_safety: float = 0.75
@@ -70,6 +75,34 @@ class RunConfig:
     excavation_stages: int = 10
     damage_threshold: float = 0.5
     damage_rate: float = 0.5
+    damage_softening: float = 0.0
+
+
+#: The physics of a simulation: ``rigid`` (the shipped default: bonds without a moment,
+#: spin decay for rubble, damped falls, settle phases capped at 2 s) or
+#: ``parallel-bond`` (bonds with a moment, rolling resistance, undamped free flight,
+#: damaged rock softer, settle phases ending on their tolerance). docs/SIMULATOR.md.
+PHYSICS: dict[str, tuple[dict[str, object], dict[str, object]]] = {
+    "rigid": ({}, {}),
+    "parallel-bond": (
+        {"bond_radius": 1.0, "rolling_friction": 0.1},
+        {
+            "spin_damping": 0.0,
+            "undamped_flight": True,
+            "damage_softening": 1.0,
+            "settle_cap": 10.0,
+        },
+    ),
+}
+
+
+def with_physics(name: str, scene: Scene, config: RunConfig) -> tuple[Scene, RunConfig]:
+    """The scene and run configuration with the named physics (:data:`PHYSICS`)."""
+    try:
+        scene_changes, run_changes = PHYSICS[name]
+    except KeyError:
+        raise ValueError(f"unknown physics {name!r}; choose one of {sorted(PHYSICS)}") from None
+    return scene.with_(**scene_changes), replace(config, **run_changes)  # type: ignore[arg-type]
 
 
 @dataclass
@@ -83,6 +116,8 @@ class Epoch:
     broken_fraction: float
     sim_time: float
     steps: int
+    settle_time: float = 0.0  # simulated s of the settle phase that ended this stage
+    settled: bool = True  # the settle phase ended on its tolerance, not on the cap
 
 
 def make_bonds(scene: Scene, packing: Packing, cohesion_scale: float = 1.0) -> Bonds:
@@ -138,6 +173,8 @@ def contact_law(scene: Scene, damping_ratio: float) -> ContactLaw:
         ks_diff=scene.joint_shear_stiffness(),
         tan_diff=math.tan(math.radians(scene.joints.friction_deg)),
         damping_ratio=damping_ratio,
+        bond_radius=scene.bond_radius,
+        rolling_friction=scene.rolling_friction,
     )
 
 
@@ -175,16 +212,19 @@ class Simulation:
         self.blasts_done = 0
         self.block_ids = packing.block_ids
         self.epochs: list[Epoch] = []
+        self.settle_time = 0.0
 
     # --------------------------------------------------------------- stages
 
     def _ke_tol(self) -> float:
         return 0.5 * float(self.model.mass.sum()) * self.config.settle_speed**2
 
-    def _settle(self, cap: float, what: str, progress: Callable[[float], None] | None) -> None:
+    def _settle(self, cap: float, what: str, progress: Callable[[float], None] | None) -> bool:
+        """Settle until the kinetic energy is below its tolerance, or ``cap``; whether it was."""
         m = self.model
         m.local_damping = self.config.local_damping
         m.spin_damping = self.config.spin_damping
+        m.undamped_flight = self.config.undamped_flight
         ke_tol = self._ke_tol()
         t0 = m.t
 
@@ -195,6 +235,9 @@ class Simulation:
 
         m.run(cap, sleep=True, stop=stop, what=what)
         m.spin_damping = 0.0
+        m.damp[:] = 1.0
+        self.settle_time = m.t - t0
+        return m.kinetic_energy() < ke_tol
 
     def prepare(self) -> Epoch:
         """Gravity equilibrium on rollers, then the excavation; returns epoch 0."""
@@ -238,6 +281,8 @@ class Simulation:
         self.n_bonds0 = len(m.bonds)
         self.tension0 = m.bonds.tension.copy()
         self.cohesion0 = m.bonds.cohesion.copy()
+        self.kn0 = m.bonds.kn.copy()
+        self.ks0 = m.bonds.ks.copy()
         self.damage = np.zeros(len(m.bonds))
         self.block_index = self.packing.block[m.ids]
         present = np.unique(self.block_index)
@@ -248,7 +293,7 @@ class Simulation:
         m.pressure = None
         m.load_ids = self.boundary.top
         m.load_len = np.full(len(self.boundary.top), self.boundary.row_length)
-        epoch = self.measure(0)
+        epoch = self.measure(0, settled=m.kinetic_energy() < self._ke_tol())
         self.epochs.append(epoch)
         return epoch
 
@@ -271,6 +316,11 @@ class Simulation:
         keep = 1.0 - self.damage
         b.tension = self.tension0 * keep
         b.cohesion = self.cohesion0 * keep
+        # Damaged rock is softer as well as weaker (continuum damage: E = E0 (1 - D)),
+        # which lets a damaged roof sag before it breaks.
+        soft = 1.0 - c.damage_softening * self.damage
+        b.kn = self.kn0 * soft
+        b.ks = self.ks0 * soft
         b.intact &= self.damage < 1.0
         self.model.pairs = self.model._rebuild(self.model.pairs)
 
@@ -340,9 +390,11 @@ class Simulation:
             if progress is not None:
                 progress(0.5 + 0.5 * f)
 
-        self._settle(c.settle_cap, f"settling after blast {self.blasts_done + 1}", settle_progress)
+        settled = self._settle(
+            c.settle_cap, f"settling after blast {self.blasts_done + 1}", settle_progress
+        )
         self.blasts_done += 1
-        epoch = self.measure(self.blasts_done)
+        epoch = self.measure(self.blasts_done, settled=settled)
         self.epochs.append(epoch)
         return epoch
 
@@ -356,7 +408,7 @@ class Simulation:
         cy = np.bincount(b, m.py, nb) / self.block_count
         return np.column_stack([cx, cy])
 
-    def measure(self, event: int) -> Epoch:
+    def measure(self, event: int, *, settled: bool = True) -> Epoch:
         m = self.model
         ux = m.px - self.ref_x[m.ids]
         uy = m.py - self.ref_y[m.ids]
@@ -374,4 +426,4 @@ class Simulation:
         max_u = float(block_u[self.boundary_blocks].max())
         assert m.bonds.intact is not None  # Bonds.__post_init__ fills it
         broken = 1.0 - float(m.bonds.intact.mean()) if len(m.bonds) else 0.0
-        return Epoch(event, cen, crown, max_u, broken, m.t, m.steps)
+        return Epoch(event, cen, crown, max_u, broken, m.t, m.steps, self.settle_time, settled)

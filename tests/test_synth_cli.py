@@ -53,6 +53,7 @@ def test_bad_arguments_exit_non_zero_and_write_nothing(tmp_path):
         ["blast", "--noise", "-1", "--out", str(out)],
         ["blast", "--missing", "1.0", "--out", str(out)],
         ["blast", "--blasts", "-1", "--out", str(out)],
+        ["blast", "--physics", "elastic", "--out", str(out)],
     ]
     for args in bad:
         result = runner.invoke(main, args)
@@ -116,3 +117,26 @@ def test_progress_bar_only_on_a_terminal(tmp_path, monkeypatch, tty):
     assert result.exit_code == 1
     assert (seen["progress"] is not None) == tty
     assert ("\r" in result.stderr) == tty
+
+
+def test_physics_option_reaches_the_scene_and_the_file(tmp_path, monkeypatch):
+    import synth.run
+
+    seen = {}
+    real = synth.run.simulate
+
+    def record(scene, config, **kwargs):
+        seen["scene"], seen["config"] = scene, config
+        return real(scene, config, **kwargs)
+
+    monkeypatch.setattr(synth.run, "simulate", record)
+    out = tmp_path / "pb.nc"
+    args = ["blast", "--preset", "coarse", "--blasts", "0", "--physics", "parallel-bond"]
+    result = CliRunner().invoke(main, [*args, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert seen["scene"].bond_radius == 1.0 and seen["scene"].rolling_friction > 0
+    assert seen["config"].undamped_flight and seen["config"].spin_damping == 0.0
+    attrs = read_survey(out).attrs
+    assert attrs["synth_bond_radius"] == 1.0
+    assert attrs["synth_rolling_friction"] == seen["scene"].rolling_friction
+    assert "settled in" in result.output

@@ -68,6 +68,7 @@ def test_newtons_third_law_and_zero_net_moment():
     m = Model(x, y, rng.uniform(0.8, 1.2, 12), 2500.0, no_bonds(), law(0.1))
     m.vx, m.vy, m.w = rng.normal(size=12), rng.normal(size=12), rng.normal(size=12)
     m.pairs.fs = rng.normal(size=len(m.pairs)) * 1e5
+    m.pairs.ms = rng.normal(size=len(m.pairs)) * 1e5  # a pure couple: no net force
     fx, fy, tq, _ = pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 1e-4, 12)
     scale = np.abs(fx).max()
     assert fx.sum() == pytest.approx(0.0, abs=1e-9 * scale)
@@ -137,6 +138,134 @@ def test_bond_shear_strength_is_mohr_coulomb():
     assert abs(m.pairs.fs[0]) == pytest.approx(2e5 * tan_phi)
 
 
+def test_bond_breaks_at_its_bending_strength():
+    # A bond of width 2 R carrying moment M alone has edge stress 3 M / (2 R^2 t), so it
+    # breaks at M = T R / 3 for a tensile force limit T = sigma_t 2 R t (beam theory).
+    tension, radius = 1e5, 1.0
+    m = two_disks(one_bond(tension=tension, cohesion=1e12))
+    m_crit = tension * radius / 3.0
+    assert m.pairs.kr[0] == pytest.approx(KN * radius**2 / 3.0)
+    m.pairs.ms[:] = 0.999 * m_crit
+    pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert m.pairs.bonded.all()
+    m.pairs.ms[:] = 1.001 * m_crit
+    _, _, _, broke = pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert list(broke) == [0]
+    # Broken, with no rolling resistance in this law and no normal force, it carries none.
+    assert m.pairs.ms[0] == 0.0 and m.pairs.kr[0] == 0.0
+    # Bending and tension add at the edge: half the force limit leaves half the moment.
+    m = two_disks(one_bond(tension=tension, cohesion=1e12))
+    m.px[1] = 2.0 + 0.5 * tension / KN
+    m.pairs.ms[:] = 0.51 * m_crit
+    _, _, _, broke = pair_forces(m.pairs, m.px, m.py, m.vx, m.vy, m.w, m.r, 0.0, 2)
+    assert list(broke) == [0]
+
+
+def cantilever(n_disks, radius=1.0):
+    x = 2.0 * radius * np.arange(n_disks)
+    i = np.arange(n_disks - 1)
+    ones = np.ones(n_disks - 1)
+    bonds = Bonds(
+        i, i + 1, KN * ones, 0.25 * KN * ones, 1e12 * ones, 1e12 * ones, ones, 2 * radius * ones
+    )
+    m = Model(x, np.zeros(n_disks), radius, 2500.0, bonds, law())
+    m.free_x[0] = m.free_y[0] = m.free_w[0] = 0.0  # clamped root
+    return m
+
+
+def test_a_bonded_cantilever_deflects_as_the_beam_of_its_springs():
+    # Tip load P on a chain of N bonded disks clamped at the first. Statics: every bond
+    # carries shear P and, at its contact point a_k from the tip, the moment P a_k; so
+    # each bending spring turns by P a_k / kb, each shear spring slides P / ks, and the
+    # disks' rotations move the contact points by r theta. Summed, that is the tip's
+    # deflection, computed here by hand from the two spring constants alone.
+    n, r, load = 8, 1.0, 1e4
+    m = cantilever(n, r)
+    m.ext_fy[-1] = -load
+    m.local_damping = 0.7
+    m.run(20.0)
+    kb, ks = KN * r**2 / 3.0, 0.25 * KN
+    arms = 2 * (n - 1) * r - (2 * np.arange(1, n) - 1) * r
+    theta = np.concatenate([[0.0], np.cumsum(load * arms / kb)])
+    steps = r * (theta[:-1] + theta[1:]) + load / ks
+    assert -(m.py[-1] - m.py[0]) == pytest.approx(steps.sum(), rel=1e-3)
+    assert -m.w.sum() == pytest.approx(0.0, abs=1e-9)  # at rest
+    # Euler-Bernoulli's P L^3 / (3 EI) with EI = kb (2 r) is the bending part's
+    # continuum limit: the discrete chain is within 3 % at eight disks.
+    bending = r * (theta[:-1] + theta[1:]).sum()
+    length = 2 * (n - 1) * r
+    assert bending == pytest.approx(load * length**3 / (3 * kb * 2 * r), rel=0.03)
+
+
+def test_a_bonded_cantilever_breaks_at_the_root_at_its_bending_strength():
+    n, r, tension = 6, 1.0, 1e5
+    root_arm = 2 * (n - 1) * r - r
+    p_crit = tension * r / 3.0 / root_arm  # shear capacity set far above: bending decides
+    for factor, survives in ((0.98, True), (1.02, False)):
+        m = cantilever(n, r)
+        m.bonds.tension[:] = tension
+        m.pairs = m._rebuild(None)
+        m.local_damping = 0.7
+        # Loaded quasi-statically (ramped, damped), so the moment is the static one.
+        for step in np.linspace(0.0, 1.0, 101)[1:]:
+            m.ext_fy[-1] = -step * factor * p_crit
+            m.run(0.2)
+        m.run(5.0)
+        assert bool(m.bonds.intact[0]) is survives
+        assert m.bonds.intact[1:].all()
+
+
+@pytest.mark.parametrize("mu_r", [0.05, 0.1, 0.2])
+def test_a_rolling_disk_stops_where_rolling_resistance_has_taken_its_energy(mu_r):
+    # A disk rolling without slip on a flat (a fixed disk of 10 km radius) against a
+    # constant moment mu_r R_eff m g: (m + I / r^2) a = -mu_r R_eff m g / r, so it stops
+    # after d = 3 v0^2 r / (4 mu_r R_eff g).
+    r, big, g, v0 = 0.5, 1e4, 9.81, 0.5
+    lw = ContactLaw(KN, 0.25 * KN, 1.0, KN, 0.25 * KN, 1.0, rolling_friction=mu_r)
+    mass = 2500.0 * math.pi * r**2
+    sink = mass * g / KN  # start at the static overlap: no bounce
+    m = Model(
+        np.array([0.0, 0.0]),
+        np.array([-big, r - sink]),
+        np.array([big, r]),
+        2500.0,
+        no_bonds(),
+        lw,
+        gravity=g,
+    )
+    m.free_x[0] = m.free_y[0] = m.free_w[0] = 0.0
+    m.vx[1], m.w[1] = v0, -v0 / r
+    r_eff = r * big / (r + big)
+    expected = 3 * v0**2 * r / (4 * mu_r * r_eff * g)
+    farthest = 0.0
+    while m.t < 3.0:
+        m.run(0.01)
+        farthest = max(farthest, m.px[1])
+    assert farthest == pytest.approx(expected, rel=0.02)
+    # Stopped: what is left is a rocking on the elastic rolling spring (this law has no
+    # rolling dashpot; the settle phases' local damping takes it out).
+    assert abs(m.vx[1]) < 0.02 * v0
+
+
+def test_without_rolling_resistance_a_disk_rolls_on():
+    r, big, g, v0 = 0.5, 1e4, 9.81, 0.5
+    lw = ContactLaw(KN, 0.25 * KN, 1.0, KN, 0.25 * KN, 1.0)
+    sink = 2500.0 * math.pi * r**2 * g / KN
+    m = Model(
+        np.array([0.0, 0.0]),
+        np.array([-big, r - sink]),
+        np.array([big, r]),
+        2500.0,
+        no_bonds(),
+        lw,
+        gravity=g,
+    )
+    m.free_x[0] = m.free_y[0] = m.free_w[0] = 0.0
+    m.vx[1], m.w[1] = v0, -v0 / r
+    m.run(1.0)
+    assert m.vx[1] == pytest.approx(v0, rel=1e-3)
+
+
 def test_neighbour_list_keeps_state_by_pair_key():
     rng = np.random.default_rng(0)
     x, y = rng.uniform(0, 10, 30), rng.uniform(0, 10, 30)
@@ -158,19 +287,26 @@ def test_gershgorin_bounds_the_true_highest_frequency():
     from synth.scene import Scene
     from synth.stages import contact_law, make_bonds
 
-    s = Scene(width=8, height=7, particle_radius=1.0, strength_cv=0.0, gravity=0.0)
+    s = Scene(
+        width=8, height=7, particle_radius=1.0, strength_cv=0.0, gravity=0.0, bond_radius=1.0
+    )
     p = build_packing(s, np.random.default_rng(0))
     m = Model(p.x, p.y, p.radius, s.disk_density(), make_bonds(s, p), contact_law(s, 0.0), p.block)
     n = m.n
     k = np.zeros((3 * n, 3 * n))
-    for i, j, kn, ks in zip(m.pairs.i, m.pairs.j, m.pairs.kn, m.pairs.ks, strict=True):
+    pairs = m.pairs
+    assert (pairs.kr[pairs.bonded] > 0).all()  # the bonds' bending springs are in the bound
+    for i, j, kn, ks, kr in zip(pairs.i, pairs.j, pairs.kn, pairs.ks, pairs.kr, strict=True):
         dx, dy = m.px[j] - m.px[i], m.py[j] - m.py[i]
         d = math.hypot(dx, dy)
         nx, ny = dx / d, dy / d
         idx = [3 * i, 3 * i + 1, 3 * i + 2, 3 * j, 3 * j + 1, 3 * j + 2]
         a_n = np.array([-nx, -ny, 0, nx, ny, 0])
         a_s = np.array([ny, -nx, -m.r[i], -ny, nx, -m.r[j]])
-        k[np.ix_(idx, idx)] += kn * np.outer(a_n, a_n) + ks * np.outer(a_s, a_s)
+        a_r = np.array([0, 0, -1, 0, 0, 1])
+        k[np.ix_(idx, idx)] += (
+            kn * np.outer(a_n, a_n) + ks * np.outer(a_s, a_s) + kr * np.outer(a_r, a_r)
+        )
     mass = np.repeat(np.c_[m.mass, m.mass, m.inertia], 1, axis=0).reshape(-1)
     omega2_true = eigh(k, np.diag(mass), eigvals_only=True).max()
     bound = gershgorin_omega2(m.pairs, m.px, m.py, m.r, m.mass, m.inertia, n)

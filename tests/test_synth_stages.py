@@ -80,3 +80,31 @@ def test_damage_accumulates_over_identical_blasts():
     fractions = [sim.blast().broken_fraction for _ in range(3)]
     assert fractions == sorted(fractions)
     assert sim.damage.max() > 0
+
+
+def test_physics_by_name_and_an_unknown_name_refused():
+    from synth.stages import PHYSICS, with_physics
+
+    scene, config = with_physics("rigid", SMALL, RunConfig())
+    assert scene == SMALL and config == RunConfig()
+    scene, config = with_physics("parallel-bond", SMALL, RunConfig(blasts=3))
+    assert scene.bond_radius > 0 and config.blasts == 3 and config.settle_cap > 2.0
+    assert set(PHYSICS) == {"rigid", "parallel-bond"}
+    with pytest.raises(ValueError, match="unknown physics 'elastic'"):
+        with_physics("elastic", SMALL, RunConfig())
+
+
+def test_parallel_bond_settling_ends_on_its_tolerance():
+    # The shipped physics ends this scene's settle phases on the 2 s cap (a disk on a
+    # single bond swings about it); with bonds that carry a moment and contacts that
+    # resist rolling the same blasts settle on the kinetic-energy tolerance.
+    from synth.stages import with_physics
+
+    scene, config = with_physics(
+        "parallel-bond", SMALL, RunConfig(pulse=Pulse(calibration=0.01), blasts=3)
+    )
+    sim = Simulation(scene, config)
+    sim.prepare()
+    epochs = [sim.blast() for _ in range(3)]
+    assert all(e.settled for e in epochs), [e.settle_time for e in epochs]
+    assert all(e.settle_time < config.settle_cap for e in epochs)
