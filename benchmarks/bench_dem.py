@@ -21,7 +21,7 @@ from synth.integrator import Model
 from synth.lattice import hexagonal_packing
 from synth.run import simulate
 from synth.scene import preset
-from synth.stages import RunConfig
+from synth.stages import PHYSICS, RunConfig, with_physics
 
 RADIUS = 0.5
 DENSITY = 2536.0
@@ -35,11 +35,22 @@ def settling_disks(n: int) -> tuple[np.ndarray, np.ndarray, float]:
     return x, y, side
 
 
-def synth_rate(n: int, steps: int, sleep: bool) -> tuple[float, int, float]:
+def synth_rate(
+    n: int, steps: int, sleep: bool, rolling_friction: float = 0.0
+) -> tuple[float, int, float]:
     x, y, side = settling_disks(n)
     z = np.zeros(0, dtype=np.int64)
     f = np.zeros(0)
-    law = ContactLaw(KN, 0.25 * KN, 0.5, KN, 0.25 * KN, 0.5, damping_ratio=0.1)
+    law = ContactLaw(
+        KN,
+        0.25 * KN,
+        0.5,
+        KN,
+        0.25 * KN,
+        0.5,
+        damping_ratio=0.1,
+        rolling_friction=rolling_friction,
+    )
     m = Model(x, y, RADIUS, DENSITY, Bonds(z, z, f, f, f, f, f, f), law, gravity=9.81)
     floor = m.py < 1.5 * RADIUS
     m.free_x[floor] = 0.0
@@ -81,10 +92,15 @@ def pymunk_rate(n: int, steps: int) -> float:
     return len(x) * steps / (time.perf_counter() - t0)
 
 
-def sequence_time(name: str) -> tuple[float, float]:
+def sequence_time(name: str, physics: str) -> tuple[float, float, str]:
+    """Wall time of a 20-blast sequence, its final crown and its settle phases' endings."""
+    scene, config = with_physics(physics, preset(name), RunConfig(blasts=20))
+    epochs: list = []
     t0 = time.perf_counter()
-    s = simulate(preset(name), RunConfig(blasts=20), noise=0.0)
-    return time.perf_counter() - t0, float(s.truth["truth_crown_displacement"][-1])
+    s = simulate(scene, config, noise=0.0, on_epoch=epochs.append)
+    wall = time.perf_counter() - t0
+    settled = sum(e.settled for e in epochs[1:])
+    return wall, float(s.truth["truth_crown_displacement"][-1]), f"{settled}/{len(epochs) - 1}"
 
 
 def time_vs_error(blasts: int) -> list[tuple[str, float, float, float]]:
@@ -146,16 +162,25 @@ def main() -> None:
             f"{f'particle-steps/s, {n_real} disks, sleeping on':<46} {lazy:12.3g} {ref:12.3g} "
             f"{lazy / ref:7.2f}   ({frac:.0%} of disks computed)"
         )
+        # The parallel-bond physics' contacts resist rolling: the moment's terms run.
+        rolling = max(
+            synth_rate(n, steps, sleep=False, rolling_friction=0.1)[0] for _ in range(args.repeat)
+        )
+        print(
+            f"{f'particle-steps/s, {n_real} disks, rolling resistance':<46} {rolling:12.3g} "
+            f"{ref:12.3g} {rolling / ref:7.2f}"
+        )
     print()
     names = ("coarse",) if args.quick else ("coarse", "default")
-    targets = {"coarse": 30.0, "default": 300.0}
-    for name in names:
-        wall, final = sequence_time(name)
-        print(
-            f"{f'{name} 20-blast sequence, wall s (target)':<46} {wall:12.1f} "
-            f"{targets[name]:12.0f} {wall / targets[name]:7.2f}   "
-            f"(crown at blast 20: {final:.3f} m)"
-        )
+    targets = {"coarse": 20.0, "default": 180.0}
+    for physics in sorted(PHYSICS, reverse=True):
+        for name in names:
+            wall, final, settled = sequence_time(name, physics)
+            print(
+                f"{f'{name} 20 blasts, {physics}, wall s (target)':<46} {wall:12.1f} "
+                f"{targets[name]:12.0f} {wall / targets[name]:7.2f}   "
+                f"(crown at blast 20: {final:.3f} m; settled on tolerance {settled})"
+            )
     print()
     print(
         f"{'coarse, 3 blasts: run time against error':<46} {'wall s':>12} "

@@ -287,8 +287,12 @@ def pair_forces(
     dvx -= vx.take(i, mode="wrap", out=tmp)
     vy.take(j, mode="wrap", out=dvy)
     dvy -= vy.take(i, mode="wrap", out=tmp)
-    w.take(i, mode="wrap", out=wi)
-    w.take(j, mode="wrap", out=wj)
+    # The moment's terms are skipped where no pair has a moment (the rigid physics,
+    # whose step and files they leave as they were).
+    moment: bool | None = pairs.__dict__.get("_moment")
+    if moment is None:
+        moment = bool(pairs.kr.any())
+        pairs._moment = moment  # type: ignore[attr-defined]
     # Lever arms to the contact point split the centre distance in the ratio of
     # the radii, so the pair's forces and torques have zero net moment (angular
     # momentum is conserved even for a stretched bond).
@@ -298,8 +302,14 @@ def pair_forces(
     vn += mul(dvy, ny, out=tmp)
     mul(dvy, nx, out=vt)
     vt -= mul(dvx, ny, out=tmp)
-    vt -= mul(wi, ri, out=tmp)
-    vt -= mul(wj, rj, out=tmp)
+    if moment:
+        w.take(i, mode="wrap", out=wi)
+        w.take(j, mode="wrap", out=wj)
+        vt -= mul(wi, ri, out=tmp)
+        vt -= mul(wj, rj, out=tmp)
+    else:
+        vt -= mul(w.take(i, mode="wrap", out=tmp), ri, out=tmp)
+        vt -= mul(w.take(j, mode="wrap", out=tmp), rj, out=tmp)
     bonded = pairs.bonded
     # Loose rubble, and the benchmark's unbonded disks, have no bond to hold or break.
     any_bonded = bool(bonded.any())
@@ -318,23 +328,26 @@ def pair_forces(
     # The moment: a bond's bending spring or a contact's rolling spring, driven by
     # the relative spin (the pair's common spin carries no moment).
     ms = pairs.ms
-    wj -= wi
-    wj *= pairs.kr
-    wj *= dt
-    ms -= wj
-    ms *= touching
+    if moment:
+        wj -= wi
+        wj *= pairs.kr
+        wj *= dt
+        ms -= wj
+        ms *= touching
     # Contacts have zero cohesion, so this is also their Coulomb limit.
-    np.maximum(fn, 0.0, out=mlim)
-    shear_limit = mul(mlim, pairs.tan_phi, out=dvy)
+    shear_limit = np.maximum(fn, 0.0, out=dvy)
+    if moment:
+        mul(shear_limit, pairs.roll, out=mlim)
+        mlim += pairs.mcap  # a bond's moment is not capped: it breaks the bond instead
+    shear_limit *= pairs.tan_phi
     shear_limit += pairs.cohesion
-    mlim *= pairs.roll
-    mlim += pairs.mcap  # a bond's moment is not capped: it breaks the bond instead
     broke = _NONE
     if any_bonded:
         np.greater(np.abs(fs, out=tmp), shear_limit, out=over)
         # The tension at the bond's edge: normal force plus bending (Potyondy-Cundall).
-        tension = np.negative(fn, out=wi)
-        tension += mul(np.abs(ms, out=tmp), pairs.bend, out=tmp)
+        tension = np.negative(fn, out=wi if moment else tmp)
+        if moment:
+            tension += mul(np.abs(ms, out=tmp), pairs.bend, out=tmp)
         over |= np.greater(tension, pairs.tension, out=touching)
         over &= bonded
         if over.any():
@@ -362,8 +375,9 @@ def pair_forces(
     # The limit is never negative, so this is np.clip without its dispatch cost.
     np.minimum(fs, shear_limit, out=fs)
     np.maximum(fs, np.negative(shear_limit, out=tmp), out=fs)
-    np.minimum(ms, mlim, out=ms)
-    np.maximum(ms, np.negative(mlim, out=tmp), out=ms)
+    if moment:
+        np.minimum(ms, mlim, out=ms)
+        np.maximum(ms, np.negative(mlim, out=tmp), out=ms)
     mul(fn, nx, out=fx_p)
     fx_p -= mul(fs, ny, out=tmp)
     mul(fn, ny, out=fy_p)
@@ -374,9 +388,10 @@ def pair_forces(
     fy -= np.bincount(i, fy_p, n)
     # Torques: the shear force at the contact point, and the moment (+ms on j, -ms on i).
     ri *= fs
-    ri += ms
     rj *= fs
-    rj -= ms
+    if moment:
+        ri += ms
+        rj -= ms
     tq = np.bincount(i, ri, n)
     tq += np.bincount(j, rj, n)
     np.negative(tq, out=tq)
