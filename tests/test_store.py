@@ -28,6 +28,7 @@ from gprwarn.store import (
     open_store,
     resolve_db_path,
 )
+from gprwarn.store.rows import REFERENCE_ARRAYS
 from gprwarn.store.sqlite import SCHEMA_VERSION, SQLiteStore
 
 
@@ -284,14 +285,30 @@ def test_bulk_reads_answer_as_the_reads_of_one_site_do(store):
     # against the one-site reads (and, for files, what was recorded).
     with store.transaction(["a", "b", "c"]):
         for name in ("a", "b", "c"):
-            store.put_site(_site(name))
+            site = _site(name)
+            # Per-block arrays, as a real reference has: references() leaves them out.
+            site.reference.update(
+                region_positions=[[0.0, 1.0], [2.0, float("nan")]],
+                anchor_ids=[4, 5],
+                anchor_positions=[[9.0, 9.0], [8.0, 8.0]],
+                center=[1.0, 2.0],
+            )
+            store.put_site(site)
         store.put_epochs([_epoch("a", 1_000), _epoch("a", 2_000, event=None), _epoch("b", 1_000)])
         store.record_file("h2", "b.nc", "b", 1)
         store.record_files([FileRecord("h1", "a.nc", "a", 2), FileRecord("h3", "b2.nc", "b", 4)])
     names = ["c", "a", "nowhere", "b"]
-    assert store.references(names) == {
-        n: store.get_reference(n) for n in names if store.get_reference(n) is not None
-    }
+    want = {}
+    for n in names:
+        got = store.get_reference(n)
+        if got is not None:
+            assert "anchor_ids" in got[0]
+            head = {k: v for k, v in got[0].items() if k not in REFERENCE_ARRAYS}
+            want[n] = (head, got[1])
+    assert store.references(names) == want
+    assert want["a"][0]["center"] == [1.0, 2.0] and "region_positions" not in want["a"][0]
+    # Many names (status over every site) are read another way on SQLite: same answer.
+    assert store.references(names + [f"x{k}" for k in range(600)]) == want
     asked = {"a": 2_000, "b": 1_000, "c": 1_000, "nowhere": 5}
     assert store.epoch_events(asked) == {n: store.epoch_event(n, t) for n, t in asked.items()}
     assert store.epoch_events(asked) == {"a": None, "b": 0, "c": None, "nowhere": None}
@@ -307,7 +324,7 @@ def test_a_store_from_before_the_forecast_is_migrated_on_both_backends(store_bac
     # Schema version 2 (the movement channel, no forecast), written by hand, with an epoch.
     from gprwarn.store import postgres as pg
     from gprwarn.store import sqlite as lite
-    from gprwarn.store.rows import EPOCH_COLUMNS, epoch_values, site_values
+    from gprwarn.store.rows import EPOCH_COLUMNS, epoch_values, reference_head, site_values
 
     old_columns = EPOCH_COLUMNS.removesuffix(", forecast")
     row = epoch_values(_epoch(), 0.0)[:-1]
@@ -319,20 +336,25 @@ def test_a_store_from_before_the_forecast_is_migrated_on_both_backends(store_bac
 
         conn = psycopg.connect(store_url, autocommit=True)
         migrations, mark = pg.MIGRATIONS, "%s"
-    assert len(migrations) == 3  # the forecast column is the third step
+    assert "forecast" in migrations[2]  # the forecast column is the third step
     conn.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
     conn.execute("INSERT INTO schema_version VALUES (2)")
     for step in migrations[:2]:
         for statement in step.split(";"):
             if statement.strip():
                 conn.execute(statement)
-    conn.execute(f"INSERT INTO sites VALUES ({', '.join([mark] * 6)})", site_values(_site(), 0.0))
+    site = _site()
+    site.reference["anchor_ids"] = [4, 5]
+    conn.execute(f"INSERT INTO sites VALUES ({', '.join([mark] * 6)})", site_values(site, 0.0)[:6])
     conn.execute(
         f"INSERT INTO epochs ({old_columns}) VALUES ({', '.join([mark] * len(row))})", row
     )
     conn.close()
     with open_store(store_url) as store:
-        assert store.schema_version() == 3
+        assert store.schema_version() == lite.SCHEMA_VERSION == pg.SCHEMA_VERSION
+        # The sites stored before the reference's head had a column of its own got one.
+        assert store.references(["s1"])["s1"][0] == reference_head(site.reference)
+        assert store.get_reference("s1")[0]["anchor_ids"] == [4, 5]
         (summary,) = store.summaries("s1")
         assert summary.forecast == {}
         assert store.epochs("s1")[0].features["h1_longest_length"] == 21.8

@@ -157,16 +157,20 @@ class Store(ABC):
     def references(
         self, site_ids: Sequence[str]
     ) -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
-        """:meth:`get_reference` of many sites: site -> ``(reference, settings)``, if stored.
+        """What ``status`` reads of many sites: site -> ``(reference head, settings)``.
 
-        What ``status`` reads of every site. This default asks one site at a time
-        (cheap in an embedded store); a server backend should answer in one query.
+        The reference without its per-block arrays
+        (:func:`gprwarn.store.rows.reference_head`), of the sites stored. This
+        default asks :meth:`get_reference` one site at a time; the backends read
+        the stored heads in one query.
         """
+        from gprwarn.store.rows import reference_head
+
         out = {}
         for site_id in site_ids:
             got = self.get_reference(site_id)
             if got is not None:
-                out[site_id] = got
+                out[site_id] = (reference_head(got[0]), got[1])
         return out
 
     @abstractmethod

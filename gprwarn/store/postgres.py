@@ -54,10 +54,12 @@ from gprwarn.store.base import (
 from gprwarn.store.rows import (
     EPOCH_COLUMNS,
     RECORD_COLUMNS,
+    REFERENCE_HEAD_VERSION,
     SITE_COLUMNS,
     SUMMARY_COLUMNS,
     epoch_values,
     record_from_row,
+    reference_head_updates,
     site_from_row,
     site_values,
     summary_from_row,
@@ -116,6 +118,9 @@ MIGRATIONS: tuple[str, ...] = (
     "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
     # The site's forecast, JSON, on its latest epoch only (gprwarn.site.forecast).
     "ALTER TABLE epochs ADD COLUMN forecast TEXT NOT NULL DEFAULT '{}'",
+    # The reference without its per-block arrays (rows.reference_head), what status
+    # reads; filled for the sites already stored by _fill_reference_heads.
+    "ALTER TABLE sites ADD COLUMN reference_head TEXT",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -263,6 +268,12 @@ class PostgresStore(Store):
                 for statement in MIGRATIONS[step].split(";"):
                     if statement.strip():
                         self._execute(statement)
+                if step + 1 == REFERENCE_HEAD_VERSION:
+                    rows = self._execute("SELECT site_id, reference FROM sites").fetchall()
+                    for values in reference_head_updates(rows):
+                        self._execute(
+                            "UPDATE sites SET reference_head = %s WHERE site_id = %s", values
+                        )
                 self._execute("UPDATE schema_version SET version = %s", (step + 1,))
 
     # ------------------------------------------------------------ transactions
@@ -360,16 +371,16 @@ class PostgresStore(Store):
         # One query for every site: status over a thousand sites must not pay a
         # round trip to the server for each.
         rows = self._execute(
-            "SELECT site_id, reference, settings FROM sites WHERE site_id = ANY(%s::text[])",
+            "SELECT site_id, COALESCE(reference_head, reference), settings FROM sites "
+            "WHERE site_id = ANY(%s::text[])",
             (list(site_ids),),
         ).fetchall()
         return {r[0]: (json.loads(r[1]), json.loads(r[2])) for r in rows}
 
     def put_site(self, site: SiteRecord) -> None:
         self._require_transaction()
-        self._execute(
-            "INSERT INTO sites VALUES (%s, %s, %s, %s, %s, %s)", site_values(site, _time.time())
-        )
+        values = site_values(site, _time.time())
+        self._execute(f"INSERT INTO sites VALUES ({', '.join(['%s'] * len(values))})", values)
 
     # ------------------------------------------------------------ epochs
 

@@ -22,6 +22,29 @@ if TYPE_CHECKING:
     import numpy as np
     import numpy.typing as npt
 
+#: The fields of a reference (``gprwarn.core.state.Reference``) that hold per-block
+#: arrays: all but a few hundred bytes of its JSON, and nothing status reads.
+REFERENCE_ARRAYS = ("region_positions", "anchor_ids", "anchor_positions", "reference_blocks")
+
+
+def reference_head(reference: dict[str, Any]) -> dict[str, Any]:
+    """A reference without its per-block arrays (:data:`REFERENCE_ARRAYS`).
+
+    What ``status`` reads of every site: decoding a thousand sites' whole
+    references (5 kB of JSON each) was a fifth of its time.
+    """
+    return {k: v for k, v in reference.items() if k not in REFERENCE_ARRAYS}
+
+
+#: The schema version whose migration adds ``sites.reference_head``.
+REFERENCE_HEAD_VERSION = 4
+
+
+def reference_head_updates(rows: Sequence[Sequence[Any]]) -> list[tuple[str, str]]:
+    """``(reference_head JSON, site_id)`` for rows of ``(site_id, reference JSON)``."""
+    return [(to_json(reference_head(json.loads(r[1]))), r[0]) for r in rows]
+
+
 #: What :func:`site_from_row` reads.
 SITE_COLUMNS = "site_id, reference_ns, region_ids, reference, settings"
 #: What status and the rule engine read of an epoch (:func:`summary_from_row`).
@@ -144,6 +167,7 @@ def site_values(site: SiteRecord, created_at: float) -> tuple[Any, ...]:
         to_json(site.reference),
         to_json(site.settings),
         created_at,
+        to_json(reference_head(site.reference)),
     )
 
 

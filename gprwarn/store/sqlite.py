@@ -46,10 +46,12 @@ from gprwarn.store.base import (
 from gprwarn.store.rows import (
     EPOCH_COLUMNS,
     RECORD_COLUMNS,
+    REFERENCE_HEAD_VERSION,
     SITE_COLUMNS,
     SUMMARY_COLUMNS,
     epoch_values,
     record_from_row,
+    reference_head_updates,
     site_from_row,
     site_values,
     summary_from_row,
@@ -111,6 +113,9 @@ MIGRATIONS: tuple[str, ...] = (
     "ALTER TABLE epochs ADD COLUMN movement TEXT NOT NULL DEFAULT '{}'",
     # The site's forecast, JSON, on its latest epoch only (gprwarn.site.forecast).
     "ALTER TABLE epochs ADD COLUMN forecast TEXT NOT NULL DEFAULT '{}'",
+    # The reference without its per-block arrays (rows.reference_head), what status
+    # reads; filled for the sites already stored by _fill_reference_heads.
+    "ALTER TABLE sites ADD COLUMN reference_head TEXT",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -272,6 +277,12 @@ class SQLiteStore(Store):
                 for statement in MIGRATIONS[step].split(";"):
                     if statement.strip():
                         self._conn.execute(statement)
+                if step + 1 == REFERENCE_HEAD_VERSION:
+                    rows = self._conn.execute("SELECT site_id, reference FROM sites").fetchall()
+                    self._conn.executemany(
+                        "UPDATE sites SET reference_head = ? WHERE site_id = ?",
+                        reference_head_updates(rows),
+                    )
                 self._conn.execute("UPDATE schema_version SET version = ?", (step + 1,))
 
     # ------------------------------------------------------------ transactions
@@ -351,11 +362,25 @@ class SQLiteStore(Store):
         ).fetchone()
         return None if row is None else (json.loads(row[0]), json.loads(row[1]))
 
+    def references(
+        self, site_ids: Sequence[str]
+    ) -> dict[str, tuple[dict[str, Any], dict[str, Any]]]:
+        # One query: a few sites by name, many (status over all) by reading them all,
+        # which stays under SQLite's limit on bound parameters.
+        wanted = list(dict.fromkeys(site_ids))
+        query = "SELECT site_id, COALESCE(reference_head, reference), settings FROM sites"
+        if len(wanted) <= 500:
+            query += f" WHERE site_id IN ({', '.join('?' * len(wanted))})"
+            rows = self._conn.execute(query, wanted).fetchall()
+        else:
+            keep = set(wanted)
+            rows = [r for r in self._conn.execute(query).fetchall() if r[0] in keep]
+        return {r[0]: (json.loads(r[1]), json.loads(r[2])) for r in rows}
+
     def put_site(self, site: SiteRecord) -> None:
         self._require_transaction()
-        self._conn.execute(
-            "INSERT INTO sites VALUES (?, ?, ?, ?, ?, ?)", site_values(site, _time.time())
-        )
+        values = site_values(site, _time.time())
+        self._conn.execute(f"INSERT INTO sites VALUES ({', '.join(['?'] * len(values))})", values)
 
     # ------------------------------------------------------------ epochs
 
