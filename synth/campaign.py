@@ -32,13 +32,14 @@ training one (and ``test`` campaigns should use another ``--seed`` too).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -278,9 +279,10 @@ def run_campaign(
         from synth.cluster import run_on_cluster
 
         counter = iter(range(1, total + 1))
-        run_on_cluster(
-            todo, out, scheduler=scheduler, jobs=jobs, done=lambda r: done(r, next(counter))
-        )
+        with _stopped_by_sigterm():  # a LocalCluster's workers close with the client
+            run_on_cluster(
+                todo, out, scheduler=scheduler, jobs=jobs, done=lambda r: done(r, next(counter))
+            )
         return failed
 
     if jobs <= 1:
@@ -293,11 +295,58 @@ def run_campaign(
 
     # netCDF/HDF5 is not thread-safe and a forked copy may hold its state: fresh processes.
     context = multiprocessing.get_context("forkserver")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        futures = [pool.submit(_run_one, spec, str(out)) for spec in todo]
-        for count, future in enumerate(as_completed(futures), 1):
-            done(future.result(), count)
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context)
+    try:
+        with _stopped_by_sigterm():
+            futures = [pool.submit(_run_one, spec, str(out)) for spec in todo]
+            for count, future in enumerate(as_completed(futures), 1):
+                done(future.result(), count)
+    except BaseException:
+        # Stopped (SIGTERM, Ctrl-C) or failed: the workers go too. Left to the pool's
+        # own shutdown they would finish their sequences first, and a SIGTERMed
+        # parent used to leave them running on without it. Their files are written
+        # by rename, so a sequence cut short leaves none; a rerun resumes.
+        _terminate(pool)
+        raise
+    pool.shutdown()
     return failed
+
+
+class CampaignStopped(Exception):
+    """The campaign was asked to stop (SIGTERM); the sequences written are whole."""
+
+
+@contextlib.contextmanager
+def _stopped_by_sigterm() -> Iterator[None]:
+    """SIGTERM raises :class:`CampaignStopped` here (main thread only; elsewhere as is)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise CampaignStopped("stopped by SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate(pool: Any) -> None:
+    """Cancel what has not started and kill the pool's workers (what has started)."""
+    # concurrent.futures has no public call for this before Python 3.14
+    # (ProcessPoolExecutor.terminate_workers); its process table is the way to them,
+    # read before shutdown clears it.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(timeout=5)
 
 
 def run_campaign_or_exit(
@@ -318,6 +367,9 @@ def run_campaign_or_exit(
 
     try:
         return run_campaign(specs, out_dir, jobs=jobs, scheduler=scheduler, on_done=on_done)
+    except CampaignStopped as exc:
+        sys.stderr.write(f"Error: {exc}; the sequences written are whole, a rerun resumes\n")
+        raise SystemExit(143) from None
     except DistributedMissing as exc:
         sys.stderr.write(f"Error: {exc}\n")
         raise SystemExit(2) from None

@@ -130,3 +130,57 @@ def test_a_real_quiet_site(tmp_path):
     assert survey.n_epochs == 3
     assert survey.attrs["campaign_noise"] == pytest.approx(spec.noise)
     assert np.ptp(survey.truth["truth_crown_displacement"]) == 0.0
+
+
+def test_a_sigtermed_campaign_takes_its_workers_with_it(tmp_path):
+    # A campaign on a process pool, stopped by SIGTERM (cron's timeout, systemd) while
+    # its workers simulate: it exits 143 with one line, and no worker outlives it.
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "c"
+    args = ["--sequences", "4", "--blasts", "8", "--quiet-fraction", "0", "--jobs", "2"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "synth", "campaign", *args, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group: the test can see who is left
+    )
+    group = proc.pid
+
+    def members() -> list[int]:
+        pids = []
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                try:
+                    if os.getpgid(int(entry)) == group and int(entry) != proc.pid:
+                        pids.append(int(entry))
+                except ProcessLookupError:
+                    pass
+        return pids
+
+    deadline = time.monotonic() + 60
+    while len(members()) < 2 and time.monotonic() < deadline:  # the workers are up
+        time.sleep(0.2)
+    assert len(members()) >= 2, "the campaign never started its workers"
+    time.sleep(2.0)  # and busy
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "stopped by SIGTERM" in err and "Traceback" not in err
+    deadline = time.monotonic() + 15
+    while members() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = members()
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"processes outlived the campaign: {left}"
+    # What was written is whole: every file there reads.
+    from gprwarn.survey import read_survey
+
+    for path in out.glob("*.nc"):
+        read_survey(path)
