@@ -113,7 +113,16 @@ def connect(scheduler: str, jobs: int) -> Iterator[Any]:
 
     with (
         _quiet_distributed(),
-        dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}),
+        dask.config.set(
+            {
+                "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                # The worker's statistical profiler samples every task thread's stack
+                # every 10 ms, taking the GIL from a DEM step of many small numpy
+                # calls each time: off in the workers this starts (docs/CLUSTER.md
+                # says how to do the same for workers of one's own).
+                "distributed.worker.profile.enabled": False,
+            }
+        ),
     ):
         if scheduler == "local":
             cluster = distributed.LocalCluster(
