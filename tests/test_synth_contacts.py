@@ -215,28 +215,34 @@ def test_a_bonded_cantilever_breaks_at_the_root_at_its_bending_strength():
         assert m.bonds.intact[1:].all()
 
 
-@pytest.mark.parametrize("mu_r", [0.05, 0.1, 0.2])
-def test_a_rolling_disk_stops_where_rolling_resistance_has_taken_its_energy(mu_r):
-    # A disk rolling without slip on a flat (a fixed disk of 10 km radius) against a
-    # constant moment mu_r R_eff m g: (m + I / r^2) a = -mu_r R_eff m g / r, so it stops
-    # after d = 3 v0^2 r / (4 mu_r R_eff g).
-    r, big, g, v0 = 0.5, 1e4, 9.81, 0.5
+ROLL_R, FLAT_R, G, V0 = 0.5, 1e4, 9.81, 0.5
+
+
+def rolling_disk(mu_r):
+    """A disk of radius 0.5 m rolling without slip at V0 on a flat: a fixed 10 km disk."""
     lw = ContactLaw(KN, 0.25 * KN, 1.0, KN, 0.25 * KN, 1.0, rolling_friction=mu_r)
-    mass = 2500.0 * math.pi * r**2
-    sink = mass * g / KN  # start at the static overlap: no bounce
+    sink = 2500.0 * math.pi * ROLL_R**2 * G / KN  # start at the static overlap: no bounce
     m = Model(
         np.array([0.0, 0.0]),
-        np.array([-big, r - sink]),
-        np.array([big, r]),
+        np.array([-FLAT_R, ROLL_R - sink]),
+        np.array([FLAT_R, ROLL_R]),
         2500.0,
         no_bonds(),
         lw,
-        gravity=g,
+        gravity=G,
     )
     m.free_x[0] = m.free_y[0] = m.free_w[0] = 0.0
-    m.vx[1], m.w[1] = v0, -v0 / r
-    r_eff = r * big / (r + big)
-    expected = 3 * v0**2 * r / (4 * mu_r * r_eff * g)
+    m.vx[1], m.w[1] = V0, -V0 / ROLL_R
+    return m
+
+
+@pytest.mark.parametrize("mu_r", [0.05, 0.1, 0.2])
+def test_a_rolling_disk_stops_where_rolling_resistance_has_taken_its_energy(mu_r):
+    # Against a constant moment mu_r R_eff m g: (m + I / r^2) a = -mu_r R_eff m g / r,
+    # so it stops after d = 3 v0^2 r / (4 mu_r R_eff g).
+    m = rolling_disk(mu_r)
+    r_eff = ROLL_R * FLAT_R / (ROLL_R + FLAT_R)
+    expected = 3 * V0**2 * ROLL_R / (4 * mu_r * r_eff * G)
     farthest = 0.0
     while m.t < 3.0:
         m.run(0.01)
@@ -244,26 +250,13 @@ def test_a_rolling_disk_stops_where_rolling_resistance_has_taken_its_energy(mu_r
     assert farthest == pytest.approx(expected, rel=0.02)
     # Stopped: what is left is a rocking on the elastic rolling spring (this law has no
     # rolling dashpot; the settle phases' local damping takes it out).
-    assert abs(m.vx[1]) < 0.02 * v0
+    assert abs(m.vx[1]) < 0.02 * V0
 
 
 def test_without_rolling_resistance_a_disk_rolls_on():
-    r, big, g, v0 = 0.5, 1e4, 9.81, 0.5
-    lw = ContactLaw(KN, 0.25 * KN, 1.0, KN, 0.25 * KN, 1.0)
-    sink = 2500.0 * math.pi * r**2 * g / KN
-    m = Model(
-        np.array([0.0, 0.0]),
-        np.array([-big, r - sink]),
-        np.array([big, r]),
-        2500.0,
-        no_bonds(),
-        lw,
-        gravity=g,
-    )
-    m.free_x[0] = m.free_y[0] = m.free_w[0] = 0.0
-    m.vx[1], m.w[1] = v0, -v0 / r
+    m = rolling_disk(0.0)
     m.run(1.0)
-    assert m.vx[1] == pytest.approx(v0, rel=1e-3)
+    assert m.vx[1] == pytest.approx(V0, rel=1e-3)
 
 
 def test_neighbour_list_keeps_state_by_pair_key():
