@@ -72,19 +72,10 @@ def test_quiet_site_needs_zero_blasts():
 
 
 @pytest.mark.slow
-def test_default_sequence_settles_on_its_tolerance_and_stays_open():
-    scene = preset("default")
-    epochs = []
-    s = simulate(scene, RunConfig(blasts=20), noise=0.0, on_epoch=epochs.append)
-    crown = s.truth["truth_crown_displacement"]
-    # Surveys of settled rock: at least 90 % of the settle phases end on their
-    # tolerance, not on the cap (a cap would survey blocks in mid-fall).
-    settled = [e.settled for e in epochs[1:]]
-    assert sum(settled) >= 0.9 * len(settled), [round(e.settle_time, 2) for e in epochs]
-    # The opening is still open after 20 blasts: the crown has come down less than
-    # 30 % of the opening's height.
-    assert crown[-1] < 0.3 * scene.opening_height
-    assert (np.diff(crown) > -0.02 * crown[-1]).all()
+def test_default_sequence_has_the_studys_shape():
+    s = simulate(preset("default"), RunConfig(blasts=20), noise=0.0)
+    checks = study_trend(s.truth["truth_crown_displacement"])
+    assert all(checks.values()), checks
 
 
 @pytest.mark.slow
