@@ -28,7 +28,7 @@ from gprwarn.store import (
     open_store,
     resolve_db_path,
 )
-from gprwarn.store.rows import REFERENCE_ARRAYS
+from gprwarn.store.base import REFERENCE_ARRAYS
 from gprwarn.store.sqlite import SCHEMA_VERSION, SQLiteStore
 
 
@@ -324,7 +324,8 @@ def test_a_store_from_before_the_forecast_is_migrated_on_both_backends(store_bac
     # Schema version 2 (the movement channel, no forecast), written by hand, with an epoch.
     from gprwarn.store import postgres as pg
     from gprwarn.store import sqlite as lite
-    from gprwarn.store.rows import EPOCH_COLUMNS, epoch_values, reference_head, site_values
+    from gprwarn.store.base import reference_head
+    from gprwarn.store.rows import EPOCH_COLUMNS, epoch_values, site_values
 
     old_columns = EPOCH_COLUMNS.removesuffix(", forecast")
     row = epoch_values(_epoch(), 0.0)[:-1]
@@ -361,3 +362,26 @@ def test_a_store_from_before_the_forecast_is_migrated_on_both_backends(store_bac
         with store.transaction("s1"):
             store.set_forecast("s1", 1_000, {"critical_in": 2})
         assert store.latest(["s1"])[0].forecast == {"critical_in": 2}
+
+
+def test_the_reference_head_is_the_reference_without_its_per_block_arrays():
+    from dataclasses import fields, replace
+
+    from gprwarn.core.state import Reference
+    from gprwarn.store.base import reference_head
+
+    assert set(REFERENCE_ARRAYS) <= {f.name for f in fields(Reference)}
+    full = Reference(
+        time_ns=5,
+        h1_longest_length=17.3,
+        h1_count=15.0,
+        sigma=0.02,
+        n_region=3,
+        band=None,
+        region_positions=[[0.0, 1.0], [1.0, 0.0], [2.0, 2.0]],
+        anchor_ids=[9],
+        anchor_positions=[[5.0, 5.0]],
+        center=[1.0, 1.0],
+    )
+    head = Reference.from_dict(reference_head(full.to_dict()))
+    assert head == replace(full, region_positions=None, anchor_ids=None, anchor_positions=None)

@@ -119,6 +119,20 @@ class Assessment:
     findings: list[dict[str, Any]]
 
 
+#: The fields of a reference (``gprwarn.core.state.Reference``) that hold per-block
+#: arrays: all but a few hundred bytes of its JSON, and nothing status reads.
+REFERENCE_ARRAYS = ("region_positions", "anchor_ids", "anchor_positions", "reference_blocks")
+
+
+def reference_head(reference: dict[str, Any]) -> dict[str, Any]:
+    """A reference without its per-block arrays (:data:`REFERENCE_ARRAYS`).
+
+    What ``status`` reads of every site: decoding a thousand sites' whole
+    references (5 kB of JSON each) was a fifth of its time.
+    """
+    return {k: v for k, v in reference.items() if k not in REFERENCE_ARRAYS}
+
+
 class Store(ABC):
     """Where gprwarn keeps its sites and epochs.
 
@@ -160,12 +174,10 @@ class Store(ABC):
         """What ``status`` reads of many sites: site -> ``(reference head, settings)``.
 
         The reference without its per-block arrays
-        (:func:`gprwarn.store.rows.reference_head`), of the sites stored. This
+        (:func:`reference_head`), of the sites stored. This
         default asks :meth:`get_reference` one site at a time; the backends read
         the stored heads in one query.
         """
-        from gprwarn.store.rows import reference_head
-
         out = {}
         for site_id in site_ids:
             got = self.get_reference(site_id)

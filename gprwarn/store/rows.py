@@ -16,25 +16,11 @@ import json
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from gprwarn.store.base import EpochRecord, EpochSummary, SiteRecord
+from gprwarn.store.base import EpochRecord, EpochSummary, SiteRecord, reference_head
 
 if TYPE_CHECKING:
     import numpy as np
     import numpy.typing as npt
-
-#: The fields of a reference (``gprwarn.core.state.Reference``) that hold per-block
-#: arrays: all but a few hundred bytes of its JSON, and nothing status reads.
-REFERENCE_ARRAYS = ("region_positions", "anchor_ids", "anchor_positions", "reference_blocks")
-
-
-def reference_head(reference: dict[str, Any]) -> dict[str, Any]:
-    """A reference without its per-block arrays (:data:`REFERENCE_ARRAYS`).
-
-    What ``status`` reads of every site: decoding a thousand sites' whole
-    references (5 kB of JSON each) was a fifth of its time.
-    """
-    return {k: v for k, v in reference.items() if k not in REFERENCE_ARRAYS}
-
 
 #: The schema version whose migration adds ``sites.reference_head``.
 REFERENCE_HEAD_VERSION = 4
