@@ -54,6 +54,11 @@ class RunConfig:
     dynamic_window
         Simulated time of a blast before settling starts; default the pulse
         plus two passes of a P wave through the model height.
+    damage_softening
+        How much of a bond's blast damage its stiffness loses too: its normal
+        and shear stiffness are the intact ones times ``1 - damage_softening *
+        damage`` (0: damage weakens, never softens; the blast-damage rule and
+        its ``damage_threshold`` and ``damage_rate`` are in :meth:`Simulation._damage`).
     """
 
     blasts: int = 20

@@ -155,3 +155,16 @@ def test_sleeping_settles_where_full_integration_settles():
     assert sag > 1e-5  # gravity did compress the patch
     # Sleeping leaves at most accel_tol / omega^2 unbalanced: far below the sag.
     assert np.hypot(x1 - x0, y1 - y0).max() < 0.01 * sag
+
+
+@pytest.mark.parametrize(("undamped", "fraction"), [(True, 1.0), (False, 0.3)])
+def test_local_damping_spares_a_block_in_free_flight(undamped, fraction):
+    # A bonded block of disks touching nothing else falls at g when its flight is
+    # undamped; Cundall's 0.7 on its weight alone leaves 0.3 g.
+    m = bonded_patch(width=6.0, height=4.0, joints=False, gravity=9.81)
+    m.local_damping = 0.7
+    m.undamped_flight = undamped
+    y0, t = m.py.mean(), 0.2
+    m.run(t)
+    drop = y0 - m.py.mean()
+    assert drop == pytest.approx(fraction * 0.5 * 9.81 * t**2, rel=0.02)
