@@ -27,14 +27,15 @@ class ContactLaw:
     (``*_same``), contacts across blocks the joint's (``*_diff``). The normal
     dashpot is ``c = 2 zeta sqrt(kn m_eff)`` on bonds and contacts alike.
 
-    Bonds carry a moment (Potyondy and Cundall's parallel bond): a rotational
-    spring ``kb = kn R_b^2 / 3``, the bending stiffness of a bond of width
-    ``2 R_b`` (``R_b = bond_radius`` times the smaller radius) whose normal
-    stiffness ``kn`` is spread evenly over it. ``bond_radius = 0`` gives bonds
-    without a moment. Contacts resist rolling (Iwashita and Oda's elastic-plastic
-    law, Ai et al. 2011's type C without its dashpot): a rotational spring
-    ``2.25 kn mu_r^2 R_eff^2`` capped at ``mu_r R_eff F_n``, ``mu_r`` being
-    ``rolling_friction`` and ``R_eff = r_i r_j / (r_i + r_j)``.
+    With ``bond_radius`` > 0 bonds carry a moment (Potyondy and Cundall's
+    parallel bond): a rotational spring ``kb = kn R_b^2 / 3``, the bending
+    stiffness of a bond of width ``2 R_b`` (``R_b = bond_radius`` times the
+    smaller radius) whose normal stiffness ``kn`` is spread evenly over it; the
+    default 0 gives bonds without one (the rigid physics). With
+    ``rolling_friction`` > 0 contacts resist rolling (Iwashita and Oda's
+    elastic-plastic law, Ai et al. 2011's type C without its dashpot): a
+    rotational spring ``2.25 kn mu_r^2 R_eff^2`` capped at ``mu_r R_eff F_n``,
+    ``mu_r`` being ``rolling_friction`` and ``R_eff = r_i r_j / (r_i + r_j)``.
     """
 
     kn_same: float
@@ -44,7 +45,7 @@ class ContactLaw:
     ks_diff: float
     tan_diff: float
     damping_ratio: float = 0.0
-    bond_radius: float = 1.0
+    bond_radius: float = 0.0
     rolling_friction: float = 0.0
 
 

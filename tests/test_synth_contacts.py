@@ -20,7 +20,9 @@ KN = 1.0e9
 
 
 def law(zeta=0.0, mu=0.5):
-    return ContactLaw(KN, 0.25 * KN, mu, KN, 0.25 * KN, mu, damping_ratio=zeta)
+    # Bonds with a moment (the parallel bond): without one the moment's tests are moot,
+    # and the other cases here neither bend a bond nor depend on it.
+    return ContactLaw(KN, 0.25 * KN, mu, KN, 0.25 * KN, mu, damping_ratio=zeta, bond_radius=1.0)
 
 
 def no_bonds():
