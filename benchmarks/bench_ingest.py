@@ -48,12 +48,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from monitor_sites import site_survey
+from monitor_sites import one_epoch, site_survey
 
 from gprwarn.core import WarningSettings
 from gprwarn.site.ingest import ingest_file, ingest_paths
 from gprwarn.store import open_store
-from gprwarn.survey import Survey, write_survey
+from gprwarn.survey import write_survey
 from synth.untracked import without_identities
 
 
@@ -64,18 +64,6 @@ def _wall(cmd: list[str], repeat: int, env: dict | None = None) -> float:
         subprocess.run(cmd, capture_output=True, env=env, check=False)
         times.append(time.perf_counter() - started)
     return statistics.median(times)
-
-
-def _one_epoch(survey: Survey, i: int) -> Survey:
-    return Survey(
-        site_id=survey.site_id,
-        times=survey.times[i : i + 1],
-        block_ids=survey.block_ids,
-        positions=survey.positions[i : i + 1],
-        position_sigma=survey.position_sigma,
-        events=survey.events[i : i + 1],
-        opening=survey.opening,
-    )
 
 
 def _status_store(root: Path, sites: int, epochs: int) -> Path:
@@ -183,13 +171,13 @@ def main() -> None:
         n_one = 40
         survey = site_survey(site_id="one", convergence=np.linspace(0, 0.5, n_one + 1))
         files = [
-            write_survey(_one_epoch(survey, i), root / "one" / f"{i:03d}.nc")
+            write_survey(one_epoch(survey, i), root / "one" / f"{i:03d}.nc")
             for i in range(n_one + 1)
         ]
 
         untracked_files = [
             write_survey(
-                without_identities(_one_epoch(survey, i), seed=i), root / "u" / f"{i:03d}.nc"
+                without_identities(one_epoch(survey, i), seed=i), root / "u" / f"{i:03d}.nc"
             )
             for i in range(n_one + 1)
         ]
@@ -252,7 +240,7 @@ def main() -> None:
         for s in range(10):
             sv = site_survey(site_id=f"b{s}", convergence=np.linspace(0, 1.0, per_site), seed=s)
             for i in range(per_site):
-                write_survey(_one_epoch(sv, i), batch / f"b{s}" / f"{i:04d}.nc")
+                write_survey(one_epoch(sv, i), batch / f"b{s}" / f"{i:04d}.nc")
         n_files = 10 * per_site
 
         def batch_rate(jobs: int, name: str) -> tuple[float, float]:

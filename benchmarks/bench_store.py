@@ -41,12 +41,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from click.testing import CliRunner
-from monitor_sites import site_survey
+from monitor_sites import one_epoch, site_survey
 
 from gprwarn.cli import main as gprwarn_main
 from gprwarn.site.ingest import ingest_file
 from gprwarn.store import FileRecord, open_store
-from gprwarn.survey import Survey, write_survey
+from gprwarn.survey import write_survey
 
 GPRWARN = [sys.executable, "-m", "gprwarn"]
 DAY_NS = 86_400_000_000_000
@@ -72,18 +72,6 @@ def _wall(cmd: list[str], repeat: int, cpu: list[float] | None = None) -> float:
     if cpu is not None:
         cpu.append(statistics.median(cpus))
     return statistics.median(times)
-
-
-def _one_epoch(survey: Survey, i: int) -> Survey:
-    return Survey(
-        site_id=survey.site_id,
-        times=survey.times[i : i + 1],
-        block_ids=survey.block_ids,
-        positions=survey.positions[i : i + 1],
-        position_sigma=survey.position_sigma,
-        events=survey.events[i : i + 1],
-        opening=survey.opening,
-    )
 
 
 class Server:
@@ -258,7 +246,7 @@ def main() -> None:
                 )
                 d = root / "ingest" / f"i{s}"
                 for i in range(args.files):
-                    write_survey(_one_epoch(survey, i), d / f"{i:04d}.nc")
+                    write_survey(one_epoch(survey, i), d / f"{i:04d}.nc")
                 dirs.append(d)
             one_run = [
                 _ingest_rate(db, dirs, False) for db in (str(root / "one.sqlite"), server.store())

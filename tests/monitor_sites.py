@@ -64,3 +64,16 @@ def site_survey(
         opening=Opening(offset[0], offset[1], 2 * radius, 2 * radius),
         truth={"truth_crown_displacement": np.asarray(convergence, dtype=float)},
     )
+
+
+def one_epoch(survey: Survey, i: int) -> Survey:
+    """Epoch ``i`` of ``survey`` as a survey of its own (a one-epoch file, as GPR delivers)."""
+    return Survey(
+        site_id=survey.site_id,
+        times=survey.times[i : i + 1],
+        block_ids=survey.block_ids,
+        positions=survey.positions[i : i + 1],
+        position_sigma=survey.position_sigma,
+        events=survey.events[i : i + 1],
+        opening=survey.opening,
+    )

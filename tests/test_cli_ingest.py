@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from monitor_sites import site_survey
+from monitor_sites import one_epoch, site_survey
 
 from gprwarn.cli import main
 from gprwarn.store import open_store
@@ -40,19 +40,7 @@ def _run(*args: str, env: dict | None = None):
 
 def _one_epoch_files(directory: Path, n: int, site_id: str = "k") -> list[Path]:
     survey = site_survey(site_id=site_id, convergence=[0.0] * n)
-    files = []
-    for i in range(n):
-        one = Survey(
-            site_id=site_id,
-            times=survey.times[i : i + 1],
-            block_ids=survey.block_ids,
-            positions=survey.positions[i : i + 1],
-            position_sigma=survey.position_sigma,
-            events=survey.events[i : i + 1],
-            opening=survey.opening,
-        )
-        files.append(write_survey(one, directory / f"e{i:03d}.nc"))
-    return files
+    return [write_survey(one_epoch(survey, i), directory / f"e{i:03d}.nc") for i in range(n)]
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from monitor_sites import site_survey
+from monitor_sites import one_epoch, site_survey
 
 from gprwarn.cli import main
 from gprwarn.store import open_store
@@ -245,17 +245,7 @@ def test_sigkill_mid_batch_leaves_a_sound_store_and_a_rerun_completes(tmp_path):
     batch = tmp_path / "batch"
     survey = site_survey(site_id="k", convergence=[0.0] * 3 + [0.05 * i for i in range(57)])
     for i in range(survey.n_epochs):
-        part = site_survey(site_id="k", convergence=[0.0] * 3 + [0.05 * i for i in range(57)])
-        one = type(part)(
-            site_id="k",
-            times=part.times[i : i + 1],
-            block_ids=part.block_ids,
-            positions=part.positions[i : i + 1],
-            position_sigma=part.position_sigma,
-            events=part.events[i : i + 1],
-            opening=part.opening,
-        )
-        write_survey(one, batch / f"e{i:03d}.nc")
+        write_survey(one_epoch(survey, i), batch / f"e{i:03d}.nc")
     db = tmp_path / "db.sqlite"
     proc = _gprwarn("ingest", "--db", str(db), str(batch))
     deadline = time.monotonic() + 60
