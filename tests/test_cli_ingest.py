@@ -347,6 +347,17 @@ def _cron_line(document: Path, runs: str = " status ") -> str:
     return lines[0]
 
 
+def _as_cron(command: str, home: Path) -> subprocess.CompletedProcess:
+    """``command`` run by ``/bin/sh`` with cron's bare environment, from ``home``."""
+    return subprocess.run(
+        ["/usr/bin/env", "-i", *CRON_ENV, f"HOME={home}", "/bin/sh", "-c", command],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=home,
+    )
+
+
 def test_the_readme_cron_line_works_under_cron_s_environment(tmp_path):
     line = _cron_line(ROOT / "README.md")
     assert _cron_line(ROOT / "docs" / "MONITORING.md") == line  # the copy agrees
@@ -369,16 +380,7 @@ def test_the_readme_cron_line_works_under_cron_s_environment(tmp_path):
     # No redirection straight into the file a monitoring system reads.
     assert not re.search(r">\s*\S*status\.(txt|rc)\b", command)
 
-    def cron() -> subprocess.CompletedProcess:
-        return subprocess.run(
-            ["/usr/bin/env", "-i", *CRON_ENV, f"HOME={home}", "/bin/sh", "-c", command],
-            capture_output=True,
-            text=True,
-            timeout=180,
-            cwd=home,
-        )
-
-    first = cron()
+    first = _as_cron(command, home)
     assert first.returncode == 0, first.stderr  # as docs/MONITORING.md says
     assert "1 file: 1 stored (3 new epochs)" in first.stdout  # mailed: something happened
     direct = subprocess.run(
@@ -394,7 +396,7 @@ def test_the_readme_cron_line_works_under_cron_s_environment(tmp_path):
         "status.rc",
         "status.txt",
     ]  # no temporary file left behind
-    again = cron()  # nothing new: no output, so cron sends no mail
+    again = _as_cron(command, home)  # nothing new: no output, so cron sends no mail
     assert (again.returncode, again.stdout, again.stderr) == (0, "", "")
     assert (state / "status.txt").read_text() == text
 
@@ -425,16 +427,7 @@ def test_the_readme_textfile_cron_line_works_under_cron_s_environment(tmp_path):
     home = tmp_path / "home"
     home.mkdir()
 
-    def cron() -> subprocess.CompletedProcess:
-        return subprocess.run(
-            ["/usr/bin/env", "-i", *CRON_ENV, f"HOME={home}", "/bin/sh", "-c", command],
-            capture_output=True,
-            text=True,
-            timeout=180,
-            cwd=home,
-        )
-
-    first = cron()
+    first = _as_cron(command, home)
     assert first.returncode == 0, first.stderr
     assert "1 file: 1 stored (3 new epochs)" in first.stdout
     assert [p.name for p in textfile.iterdir()] == ["gprwarn.prom"]  # no temporary file
@@ -450,7 +443,7 @@ def test_the_readme_textfile_cron_line_works_under_cron_s_environment(tmp_path):
     (level,) = families["gprwarn_level"].samples
     assert level.labels == {"site": "cron"}
     assert level.value == ("OK", "WARNING", "CRITICAL", "UNKNOWN").index(row["level"])
-    again = cron()  # nothing new: no output, so cron sends no mail
+    again = _as_cron(command, home)  # nothing new: no output, so cron sends no mail
     assert (again.returncode, again.stdout, again.stderr) == (0, "", "")
 
 
