@@ -66,14 +66,20 @@ def site_survey(
     )
 
 
-def one_epoch(survey: Survey, i: int) -> Survey:
-    """Epoch ``i`` of ``survey`` as a survey of its own (a one-epoch file, as GPR delivers)."""
+def epochs_of(survey: Survey, part: slice) -> Survey:
+    """The epochs ``part`` of ``survey`` as a survey of their own (a file of its own)."""
     return Survey(
         site_id=survey.site_id,
-        times=survey.times[i : i + 1],
+        times=survey.times[part],
         block_ids=survey.block_ids,
-        positions=survey.positions[i : i + 1],
+        positions=survey.positions[part],
         position_sigma=survey.position_sigma,
-        events=survey.events[i : i + 1],
+        events=survey.events[part],
         opening=survey.opening,
+        truth={k: v[part] for k, v in survey.truth.items()},
     )
+
+
+def one_epoch(survey: Survey, i: int) -> Survey:
+    """Epoch ``i`` of ``survey`` as a survey of its own (a one-epoch file, as GPR delivers)."""
+    return epochs_of(survey, slice(i, i + 1))

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from monitor_sites import site_survey
+from monitor_sites import epochs_of, site_survey
 
 from gprwarn.core import Level, WarningSettings
 from gprwarn.feature_names import DISTANCE_NAMES
@@ -50,21 +50,7 @@ def _dump(db: Path) -> list[str]:
 
 
 def _split(survey: Survey, parts: list[slice]) -> list[Survey]:
-    out = []
-    for part in parts:
-        out.append(
-            Survey(
-                site_id=survey.site_id,
-                times=survey.times[part],
-                block_ids=survey.block_ids,
-                positions=survey.positions[part],
-                position_sigma=survey.position_sigma,
-                events=survey.events[part],
-                opening=survey.opening,
-                truth={k: v[part] for k, v in survey.truth.items()},
-            )
-        )
-    return out
+    return [epochs_of(survey, part) for part in parts]
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from monitor_sites import site_survey
+from monitor_sites import epochs_of, site_survey
 
 from gprwarn.core import H1DropRule, Level, NoiseBand, Observation, Reference, WarningSettings
 from gprwarn.site.forecast import (
@@ -22,7 +22,7 @@ from gprwarn.site.forecast import (
     stored_forecast,
 )
 from gprwarn.site.ingest import STORED, ingest_file
-from gprwarn.survey import Survey, write_survey
+from gprwarn.survey import write_survey
 
 DAY_NS = 86_400 * 10**9
 #: The drop band's upper edge of :func:`_reference`, and the drop rule's CRITICAL line.
@@ -241,19 +241,6 @@ def test_forecast_series_gives_the_band_of_one_feature():
 CLOSING = (0.0, 0.0, 0.0, 0.01, 0.02, 0.04, 0.08, 0.12, 0.18, 0.25, 0.35, 0.5)
 
 
-def _part(survey: Survey, part: slice) -> Survey:
-    return Survey(
-        site_id=survey.site_id,
-        times=survey.times[part],
-        block_ids=survey.block_ids,
-        positions=survey.positions[part],
-        position_sigma=survey.position_sigma,
-        events=survey.events[part],
-        opening=survey.opening,
-        truth={k: v[part] for k, v in survey.truth.items()},
-    )
-
-
 def test_ingest_stores_the_forecast_with_the_latest_epoch_only(any_store, tmp_path):
     path = write_survey(site_survey(convergence=CLOSING), tmp_path / "closing.nc")
     assert ingest_file(any_store, path, settings=FAST).status == STORED
@@ -270,7 +257,7 @@ def test_ingest_stores_the_forecast_with_the_latest_epoch_only(any_store, tmp_pa
 def test_an_older_epoch_ingested_late_leaves_no_stale_forecast(any_store, tmp_path):
     survey = site_survey(convergence=CLOSING)
     first, last, middle = (
-        write_survey(_part(survey, part), tmp_path / f"{name}.nc")
+        write_survey(epochs_of(survey, part), tmp_path / f"{name}.nc")
         for name, part in (("a", slice(0, 7)), ("b", slice(9, 12)), ("c", slice(7, 9)))
     )
     for path in (first, last):
@@ -316,7 +303,7 @@ def test_a_batch_forecasts_each_changed_site_once_after_its_last_file(store_url,
 
     survey = site_survey(convergence=CLOSING)
     for name, part in (("a", slice(0, 5)), ("b", slice(5, 9)), ("c", slice(9, 12))):
-        write_survey(_part(survey, part), tmp_path / "files" / f"{name}.nc")
+        write_survey(epochs_of(survey, part), tmp_path / "files" / f"{name}.nc")
     results = ingest_paths(store_url, [tmp_path / "files"], settings=FAST)
     assert [r.status for r in results] == [STORED] * 3
     with open_store(store_url) as store:

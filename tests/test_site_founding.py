@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from monitor_sites import site_survey
+from monitor_sites import one_epoch, site_survey
 
 from gprwarn.cli import main
 from gprwarn.core import Level, WarningSettings, worst
@@ -36,18 +36,7 @@ def _one_epoch_files(folder: Path) -> tuple[Survey, list[Path]]:
     survey = site_survey(convergence=CONVERGENCE)
     files = []
     for i in range(survey.n_epochs):
-        part = slice(i, i + 1)
-        one = Survey(
-            site_id=survey.site_id,
-            times=survey.times[part],
-            block_ids=survey.block_ids,
-            positions=survey.positions[part],
-            position_sigma=survey.position_sigma,
-            events=survey.events[part],
-            opening=survey.opening,
-            truth={k: v[part] for k, v in survey.truth.items()},
-        )
-        files.append(write_survey(one, folder / f"e{i}.nc"))
+        files.append(write_survey(one_epoch(survey, i), folder / f"e{i}.nc"))
     return survey, files
 
 
