@@ -283,6 +283,8 @@ class Simulation:
                     continue
                 if m.kinetic_energy() < self._ke_tol() or m.t - t_stage >= cap:
                     break
+        # Epoch 0's settle phase is the last excavation stage's, not its last 0.05 s slice.
+        self.settle_time = m.t - t_stage
         self.n_bonds0 = len(m.bonds)
         self.tension0 = m.bonds.tension.copy()
         self.cohesion0 = m.bonds.cohesion.copy()
