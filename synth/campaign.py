@@ -24,6 +24,15 @@ noise              0.005 - 0.05 m       GPR centroid uncertainty, log-uniform
 missing            0 - 0.08             fraction of blocks the survey fails to detect
 =================  ===================  ==================================================
 
+A campaign of the ``default`` preset (:data:`PRESET_RANGES`, ``--preset default``)
+draws the same parameters but for two: ``particle_radius`` 0.55 - 0.70 m, around
+the study's resolution (0.625 m), where a roof's blocks are a dozen disks and can
+crack, not four; and ``k0`` 1.0 - 2.0, the study's horizontal stress ratio 1.5
++- 0.5, which decides whether the roof is clamped or lets its wedges go. At about
+2.5 core-minutes a sequence it is a cluster's campaign (docs/CLUSTER.md). The
+coarse preset keeps K0 at the scene's 1.5 and draws nothing more, so its
+campaigns are the sequences they were before presets existed.
+
 Held-out parameter values: every range is cut into :data:`BINS` equal bins; a
 ``train`` campaign draws each parameter from the even bins, a ``test`` campaign
 from the odd ones, so no evaluated sequence shares a parameter value with a
@@ -47,8 +56,13 @@ from typing import TYPE_CHECKING, Any
 import click
 import numpy as np
 
+from synth.scene import DEFAULT_K0
+from synth.stages import PHYSICS
+
 if TYPE_CHECKING:
     from gprwarn.survey import Survey
+    from synth.scene import Scene
+    from synth.stages import RunConfig
 
 #: parameter -> (low, high, log-uniform?)
 RANGES: dict[str, tuple[float, float, bool]] = {
@@ -60,6 +74,14 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "particle_radius": (1.15, 1.45, False),
     "noise": (0.005, 0.05, True),
     "missing": (0.0, 0.08, False),
+}
+
+#: Ranges by the campaign's scene preset (:func:`synth.scene.preset`); ``k0`` is
+#: drawn after the sequence's seed, so a preset without it draws the same values
+#: and seeds as before it existed.
+PRESET_RANGES: dict[str, dict[str, tuple[float, float, bool]]] = {
+    "coarse": RANGES,
+    "default": {**RANGES, "particle_radius": (0.55, 0.70, False), "k0": (1.0, 2.0, False)},
 }
 
 #: Bins each range is cut into for the train/test split of parameter values.
@@ -89,6 +111,9 @@ class SequenceSpec:
     particle_radius: float
     noise: float
     missing: float
+    preset: str = "coarse"
+    k0: float = DEFAULT_K0
+    physics: str = "rigid"
 
     def attrs(self) -> dict[str, Any]:
         """Global attributes recording the spec in the survey file."""
@@ -98,8 +123,13 @@ class SequenceSpec:
         return out
 
 
-def _draw(rng: np.random.Generator, name: str, split: str) -> float:
-    low, high, log = RANGES[name]
+def _draw(
+    rng: np.random.Generator,
+    name: str,
+    split: str,
+    ranges: dict[str, tuple[float, float, bool]] = RANGES,
+) -> float:
+    low, high, log = ranges[name]
     if high == low:
         return low
     start = _SPLIT_SALT[split]
@@ -119,6 +149,8 @@ def plan(
     quiet_fraction: float = 0.25,
     quiet_epochs: int | None = None,
     split: str = "train",
+    preset: str = "coarse",
+    physics: str = "rigid",
 ) -> list[SequenceSpec]:
     """The specs of a campaign's sequences, deterministic in ``seed`` and ``split``.
 
@@ -135,9 +167,20 @@ def plan(
         Epochs of a quiet site; default ``blasts + 1``.
     split
         ``"train"`` or ``"test"``: which bins of every range to draw from.
+    preset
+        The scene preset, ``"coarse"`` or ``"default"``; it picks the ranges
+        (:data:`PRESET_RANGES`).
+    physics
+        ``"rigid"`` or ``"parallel-bond"`` (:data:`synth.stages.PHYSICS`).
     """
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if preset not in PRESET_RANGES:
+        raise ValueError(f"preset must be one of {sorted(PRESET_RANGES)}, got {preset!r}")
+    if physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {sorted(PHYSICS)}, got {physics!r}")
+    ranges = PRESET_RANGES[preset]
+    drawn = [name for name in ranges if name != "k0"]
     if sequences < 0 or blasts < 0:
         raise ValueError("sequences and blasts must be >= 0")
     if not 0.0 <= quiet_fraction <= 1.0:
@@ -149,21 +192,49 @@ def plan(
         quiet = i >= n_blast
         # One stream per (campaign seed, split, sequence): a spec never depends on the others.
         rng = np.random.default_rng([seed, _SPLIT_SALT[split], i])
-        values = {name: _draw(rng, name, split) for name in RANGES}
+        values = {name: _draw(rng, name, split, ranges) for name in drawn}
+        sequence_seed = int(rng.integers(0, 2**31 - 1))
+        if "k0" in ranges:
+            values["k0"] = _draw(rng, "k0", split, ranges)
         k = i - n_blast if quiet else i
         specs.append(
             SequenceSpec(
                 name=f"{'quiet' if quiet else 'seq'}{k:04d}",
                 index=i,
                 quiet=quiet,
-                seed=int(rng.integers(0, 2**31 - 1)),
+                seed=sequence_seed,
                 blasts=0 if quiet else blasts,
                 epochs=(quiet_epochs or blasts + 1) if quiet else blasts + 1,
                 split=split,
+                preset=preset,
+                physics=physics,
                 **values,
             )
         )
     return specs
+
+
+def scene_and_config(spec: SequenceSpec) -> tuple[Scene, RunConfig]:
+    """The scene and run configuration one sequence is simulated with."""
+    from synth.blast import STUDY_PEAK_PRESSURE, Pulse
+    from synth.scene import JointSet, preset
+    from synth.stages import DEFAULT_CALIBRATION, RunConfig, with_physics
+
+    scene = preset(spec.preset).with_(
+        particle_radius=spec.particle_radius,
+        cover=spec.cover,
+        joint_sets=(
+            JointSet(spec.dip_1, spacing=spec.joint_spacing),
+            JointSet(spec.dip_2, spacing=spec.joint_spacing),
+        ),
+        k0=spec.k0,
+    )
+    config = RunConfig(
+        blasts=spec.blasts,
+        pulse=Pulse(peak=STUDY_PEAK_PRESSURE * spec.peak_factor, calibration=DEFAULT_CALIBRATION),
+        seed=spec.seed,
+    )
+    return with_physics(spec.physics, scene, config)
 
 
 def simulate_sequence(spec: SequenceSpec) -> Survey:
@@ -172,24 +243,9 @@ def simulate_sequence(spec: SequenceSpec) -> Survey:
     Deterministic in ``spec`` alone: whichever process or host runs it, the
     arrays are the same bit for bit.
     """
-    from synth.blast import STUDY_PEAK_PRESSURE, Pulse
     from synth.run import simulate
-    from synth.scene import JointSet, preset
-    from synth.stages import DEFAULT_CALIBRATION, RunConfig
 
-    scene = preset("coarse").with_(
-        particle_radius=spec.particle_radius,
-        cover=spec.cover,
-        joint_sets=(
-            JointSet(spec.dip_1, spacing=spec.joint_spacing),
-            JointSet(spec.dip_2, spacing=spec.joint_spacing),
-        ),
-    )
-    config = RunConfig(
-        blasts=spec.blasts,
-        pulse=Pulse(peak=STUDY_PEAK_PRESSURE * spec.peak_factor, calibration=DEFAULT_CALIBRATION),
-        seed=spec.seed,
-    )
+    scene, config = scene_and_config(spec)
     survey = simulate(
         scene,
         config,
@@ -246,6 +302,8 @@ def run_campaign(
 
     Raises
     ------
+    CampaignMismatch
+        ``out_dir`` holds a campaign planned otherwise; nothing is written.
     synth.cluster.DistributedMissing
         A scheduler was asked for without dask.distributed installed.
     synth.cluster.SchedulerLost
@@ -256,8 +314,10 @@ def run_campaign(
 
         require_distributed()  # before anything is written
     out = Path(out_dir)
+    check_plan(specs, out)
     out.mkdir(parents=True, exist_ok=True)
-    manifest = {"format": "synth.campaign", "ranges": RANGES, "bins": BINS}
+    ranges = PRESET_RANGES[specs[0].preset] if specs else RANGES
+    manifest = {"format": "synth.campaign", "ranges": ranges, "bins": BINS}
     manifest["sequences"] = [dataclasses.asdict(s) for s in specs]
     tmp = out / ".campaign.json.tmp"
     tmp.write_text(json.dumps(manifest, indent=1))
@@ -312,6 +372,41 @@ def run_campaign(
     return failed
 
 
+class CampaignMismatch(ValueError):
+    """A campaign directory already holds sequences planned with other parameters."""
+
+
+def check_plan(specs: list[SequenceSpec], out: Path) -> None:
+    """Refuse to resume into a directory whose ``campaign.json`` planned its sequences otherwise.
+
+    A rerun skips the files that exist, so another seed, preset or physics in
+    the same directory would leave a campaign of two kinds under one manifest.
+    A manifest written before a field existed holds that field's default.
+    """
+    path = out / "campaign.json"
+    if not path.exists():
+        return
+    try:
+        planned = {s["name"]: s for s in json.loads(path.read_text())["sequences"]}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CampaignMismatch(f"{path}: not a campaign manifest ({exc})") from None
+    defaults = {f.name: f.default for f in dataclasses.fields(SequenceSpec)}
+    for spec in specs:
+        old = planned.get(spec.name)
+        if old is None:
+            continue
+        differ = [
+            f"{key} = {old.get(key, defaults[key])!r} (this run: {value!r})"
+            for key, value in dataclasses.asdict(spec).items()
+            if old.get(key, defaults[key]) != value
+        ]
+        if differ:
+            raise CampaignMismatch(
+                f"{path}: {spec.name} was planned with {', '.join(differ)}; a campaign "
+                "directory holds one plan (use another --out)"
+            )
+
+
 class CampaignStopped(Exception):
     """The campaign was asked to stop (SIGTERM); the sequences written are whole."""
 
@@ -359,14 +454,17 @@ def run_campaign_or_exit(
 ) -> dict[str, str]:
     """:func:`run_campaign` for a command: a cluster's trouble is one line on stderr and an exit.
 
-    Exit 2 when a scheduler is asked for without dask.distributed installed,
-    1 when the scheduler is unreachable or went away (the files written are
-    whole; a rerun resumes).
+    Exit 2 when the output directory holds another plan or a scheduler is
+    asked for without dask.distributed installed, 1 when the scheduler is
+    unreachable or went away (the files written are whole; a rerun resumes).
     """
     from synth.cluster import DistributedMissing, SchedulerLost
 
     try:
         return run_campaign(specs, out_dir, jobs=jobs, scheduler=scheduler, on_done=on_done)
+    except CampaignMismatch as exc:
+        sys.stderr.write(f"Error: {exc}\n")
+        raise SystemExit(2) from None
     except CampaignStopped as exc:
         sys.stderr.write(f"Error: {exc}; the sequences written are whole, a rerun resumes\n")
         raise SystemExit(143) from None
@@ -410,6 +508,21 @@ def progress_line(name: str, error: str | None, seconds: float, done: int, total
 @click.option("--quiet-epochs", type=click.IntRange(min=1), default=None, help="Default blasts+1.")
 @click.option("--split", type=click.Choice(SPLITS), default="train", show_default=True)
 @click.option(
+    "--preset",
+    "preset_name",
+    type=click.Choice(sorted(PRESET_RANGES)),
+    default="coarse",
+    show_default=True,
+    help="Scene preset; it sets the ranges of the particle radius (and K0 for default).",
+)
+@click.option(
+    "--physics",
+    type=click.Choice(sorted(PHYSICS)),
+    default="rigid",
+    show_default=True,
+    help="The simulator's physics (python -m synth blast --help).",
+)
+@click.option(
     "--jobs",
     type=click.IntRange(min=1),
     default=1,
@@ -431,6 +544,8 @@ def campaign(
     quiet_fraction: float,
     quiet_epochs: int | None,
     split: str,
+    preset_name: str,
+    physics: str,
     jobs: int,
     scheduler: str | None,
 ) -> None:
@@ -442,7 +557,14 @@ def campaign(
         quiet_fraction=quiet_fraction,
         quiet_epochs=quiet_epochs,
         split=split,
+        preset=preset_name,
+        physics=physics,
     )
+    try:
+        check_plan(specs, out)
+    except CampaignMismatch as exc:
+        sys.stderr.write(f"Error: {exc}\n")
+        raise SystemExit(2) from None
     skipped = sum((out / f"{s.name}.nc").exists() for s in specs)
     if skipped:
         click.echo(f"{skipped} of {len(specs)} sequences already in {out}, skipped")

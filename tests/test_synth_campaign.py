@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -11,6 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from synth import campaign as cp
+from synth.scene import preset
+from synth.stages import PHYSICS, RunConfig
 
 
 def _bin(name, value):
@@ -58,6 +62,54 @@ def test_bad_plans():
         cp.plan(2, seed=0, split="validation")
     with pytest.raises(ValueError, match="quiet_fraction"):
         cp.plan(2, seed=0, quiet_fraction=1.5)
+    with pytest.raises(ValueError, match="preset"):
+        cp.plan(2, seed=0, preset="fine")
+    with pytest.raises(ValueError, match="physics"):
+        cp.plan(2, seed=0, physics="elastic")
+
+
+@pytest.mark.parametrize("split", cp.SPLITS)
+def test_the_default_preset_draws_its_radius_and_k0_and_shares_the_rest(split):
+    ranges = cp.PRESET_RANGES["default"]
+    coarse = cp.plan(24, seed=5, split=split)
+    fine = cp.plan(24, seed=5, split=split, preset="default", physics="parallel-bond")
+    parity = cp.SPLITS.index(split)
+    for spec in fine:
+        for name in ("particle_radius", "k0"):
+            low, high, _ = ranges[name]
+            value = getattr(spec, name)
+            assert low <= value <= high
+            assert min(int((value - low) / (high - low) * cp.BINS), cp.BINS - 1) % 2 == parity
+    assert len({round(s.k0, 1) for s in fine}) >= 3  # several K0 values, not one
+    assert {s.preset for s in fine} == {"default"}
+    assert {s.physics for s in fine} == {"parallel-bond"}
+    # The same site at two resolutions: everything but the disks and K0 is shared,
+    # and the coarse plan keeps the scene's K0 (its sequences are what they were).
+    shared = [f.name for f in dataclasses.fields(cp.SequenceSpec)]
+    shared = [n for n in shared if n not in ("particle_radius", "k0", "preset", "physics")]
+    for a, b in zip(coarse, fine, strict=True):
+        assert [getattr(a, n) for n in shared] == [getattr(b, n) for n in shared]
+        assert a.k0 == preset("coarse").lateral_stress_ratio and a.physics == "rigid"
+
+
+def test_a_spec_is_simulated_with_its_preset_k0_and_physics():
+    spec = cp.plan(1, seed=2, preset="default", physics="parallel-bond")[0]
+    scene, config = cp.scene_and_config(spec)
+    assert scene.particle_radius == spec.particle_radius
+    assert scene.lateral_stress_ratio == spec.k0
+    assert scene.cover == spec.cover
+    assert [j.dip_deg for j in scene.joint_sets] == [spec.dip_1, spec.dip_2]
+    scene_changes, run_changes = PHYSICS["parallel-bond"]
+    assert all(getattr(scene, k) == v for k, v in scene_changes.items())
+    assert all(getattr(config, k) == v for k, v in run_changes.items())
+    rigid = cp.plan(1, seed=2)[0]
+    scene, config = cp.scene_and_config(rigid)
+    assert scene == preset("coarse").with_(
+        particle_radius=rigid.particle_radius,
+        cover=rigid.cover,
+        joint_sets=scene.joint_sets,
+    )
+    assert config.spin_damping == RunConfig().spin_damping
 
 
 @pytest.fixture
@@ -118,6 +170,35 @@ def test_command(tmp_path, fake_simulator):
     result = CliRunner().invoke(cp.campaign, args)
     assert result.exit_code == 1
     assert "FAILED seq0001: RuntimeError: blew up" in result.output
+
+
+def test_a_directory_holds_one_plan(tmp_path, fake_simulator):
+    calls, _fail = fake_simulator
+    specs = cp.plan(3, seed=0, blasts=2, quiet_fraction=0.0)
+    cp.run_campaign(specs, tmp_path)
+    manifest = (tmp_path / "campaign.json").read_bytes()
+    calls.clear()
+    other = cp.plan(3, seed=0, blasts=2, quiet_fraction=0.0, preset="default")
+    planned = r"campaign.json: seq0000 was planned with .*preset = 'coarse' \(this run: 'def"
+    with pytest.raises(cp.CampaignMismatch, match=planned):
+        cp.run_campaign(other, tmp_path)
+    (tmp_path / "seq0002.nc").unlink()
+    with pytest.raises(cp.CampaignMismatch, match="seed"):
+        cp.run_campaign(cp.plan(3, seed=1, blasts=2, quiet_fraction=0.0), tmp_path)
+    assert calls == [] and (tmp_path / "campaign.json").read_bytes() == manifest
+    # A manifest from before presets existed holds their defaults: it resumes.
+    old = json.loads(manifest)
+    for entry in old["sequences"]:
+        for key in ("preset", "k0", "physics"):
+            del entry[key]
+    (tmp_path / "campaign.json").write_text(json.dumps(old))
+    assert cp.run_campaign(specs, tmp_path) == {}
+    assert calls == ["seq0002"]
+    args = ["--sequences", "3", "--blasts", "2", "--quiet-fraction", "0", "--out", str(tmp_path)]
+    result = CliRunner().invoke(cp.campaign, [*args, "--preset", "default"])
+    assert result.exit_code == 2
+    assert result.output.startswith("Error: ") and result.output.count("\n") == 1
+    assert "preset = 'coarse' (this run: 'default')" in result.output
 
 
 @pytest.mark.slow
