@@ -8,22 +8,32 @@ directories:
 - ``--jobs 1``: one sequence after another in this process;
 - ``--jobs 2``: the campaign's ProcessPoolExecutor of two processes;
 - ``--scheduler local --jobs 2``: a LocalCluster of two single-threaded worker
-  processes, the client writing every file.
+  processes, the client writing every file;
+- the same LocalCluster started before the clock does (``--scheduler
+  tcp://...`` to it): the cluster's steady state, as on a cluster that serves
+  many campaigns.
 
-Wall times include starting the pool or the cluster (what a user waits for).
+Wall times include starting the pool or the cluster (what a user waits for),
+but for the last run.
 CPU seconds per sequence add up this process and all its descendants (the
 pool's or the cluster's workers): what the machine spent, less sensitive to
 other users' load than the wall time.
 Prints sequences per second, the ratios (targets: LocalCluster at least 0.9 x
-``--jobs 2``, both about 2 x ``--jobs 1`` on two cores) and checks that the three
-campaigns hold the same arrays. Timings are noisy on a shared machine: the table
-also prints the load average before and after.
+``--jobs 2``, both about 2 x ``--jobs 1`` on two cores) and checks that the
+campaigns hold the same arrays. What two workers could do at best with these
+sequences is printed beside them, from the ``--jobs 1`` run's time of each: the
+best split of them over two workers (every assignment tried), and the split a
+pool makes (each sequence, in order, to the worker free first). Timings are
+noisy on a shared machine: the table also prints the load average before and
+after.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
+import math
 import os
 import sys
 import tempfile
@@ -36,6 +46,7 @@ import numpy as np
 from gprwarn.formatting import markdown_table
 from gprwarn.survey import read_survey
 from synth.campaign import plan, run_campaign
+from synth.cluster import local_cluster
 
 
 def _load() -> str:
@@ -78,6 +89,25 @@ def _same(a: Path, b: Path) -> bool:
     return True
 
 
+def best_split(seconds: list[float], workers: int = 2) -> float:
+    """The shortest makespan of these tasks over ``workers`` workers (every assignment)."""
+    best = math.inf
+    for owners in itertools.product(range(workers), repeat=len(seconds)):
+        loads = [0.0] * workers
+        for owner, t in zip(owners, seconds, strict=True):
+            loads[owner] += t
+        best = min(best, max(loads))
+    return best
+
+
+def in_order(seconds: list[float], workers: int = 2) -> float:
+    """The makespan of the tasks given, in order, each to the worker free first."""
+    free = [0.0] * workers
+    for t in seconds:
+        free[free.index(min(free))] += t
+    return max(free)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", type=int, default=8)
@@ -89,18 +119,31 @@ def main() -> None:
         ("--jobs 1", {"jobs": 1}),
         ("--jobs 2 (process pool)", {"jobs": 2}),
         ("--scheduler local --jobs 2 (LocalCluster)", {"jobs": 2, "scheduler": "local"}),
+        ("the same LocalCluster, started beforehand", {"jobs": 2}),
     ]
     load_before = _load()
     print(f"{len(specs)} coarse sequences of {args.blasts} blasts; load {load_before}")
     rates: dict[str, float] = {}
     cpu: dict[str, float] = {}
     dirs: dict[str, Path] = {}
+    one_by_one: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         for label, kwargs in runs:
             out = Path(tmp) / str(len(dirs))
-            start, cpu_start = time.perf_counter(), _cpu()
-            failed = run_campaign(specs, out, **kwargs)  # type: ignore[arg-type]
-            seconds = time.perf_counter() - start
+            with contextlib.ExitStack() as stack:
+                if label == runs[-1][0]:
+                    cluster = stack.enter_context(local_cluster(2))
+                    kwargs = {**kwargs, "scheduler": cluster.scheduler_address}
+                start, cpu_start = time.perf_counter(), _cpu()
+                failed = run_campaign(
+                    specs,
+                    out,
+                    on_done=(lambda name, _e, t, *_: one_by_one.setdefault(name, t))
+                    if label == runs[0][0]
+                    else None,
+                    **kwargs,  # type: ignore[arg-type]
+                )
+                seconds = time.perf_counter() - start
             cpu[label] = (_cpu() - cpu_start) / len(specs)
             if failed:
                 sys.exit(f"{label}: sequences failed: {failed}")
@@ -109,20 +152,27 @@ def main() -> None:
             print(f"{label}: {seconds:.1f} s", flush=True)
         labels = [label for label, _ in runs]
         same = all(_same(dirs[labels[0]], dirs[k]) for k in labels[1:])
-    one, pool, cluster = (rates[k] for k in labels)
+    one, pool = rates[labels[0]], rates[labels[1]]
     rows = [
-        [labels[0], f"{one:.3f}", f"{1 / one:.1f}", f"{cpu[labels[0]]:.1f}", "1.00", ""],
-        [labels[1], f"{pool:.3f}", f"{1 / pool:.1f}", f"{cpu[labels[1]]:.1f}",
-         f"{pool / one:.2f}", ""],
-        [labels[2], f"{cluster:.3f}", f"{1 / cluster:.1f}", f"{cpu[labels[2]]:.1f}",
-         f"{cluster / one:.2f}", f"{cluster / pool:.2f}"],
+        [label, f"{rates[label]:.3f}", f"{1 / rates[label]:.1f}", f"{cpu[label]:.1f}",
+         f"{rates[label] / one:.2f}", f"{rates[label] / pool:.2f}" if k >= 2 else ""]
+        for k, label in enumerate(labels)
     ]  # fmt: skip
+    times = [one_by_one[s.name] for s in specs]
+    total = sum(times)
+    for label, makespan in (
+        ("two workers at best (the best split of the --jobs 1 times)", best_split(times)),
+        ("two workers in order (each to the worker free first)", in_order(times)),
+    ):
+        rows.append([label, f"{len(specs) / makespan:.3f}", f"{makespan / len(specs):.1f}",
+                     "", f"{total / makespan:.2f}", ""])  # fmt: skip
     print()
     header = ["run", "sequences/s", "wall s/sequence", "CPU s/sequence"]
     print(markdown_table([*header, "x --jobs 1", "x --jobs 2"], rows))
     print()
     print(f"load average before / after: {load_before} / {_load()}; cores: {os.cpu_count()}")
-    print(f"same arrays in all three campaigns: {same}")
+    print(f"--jobs 1 seconds per sequence: {' '.join(f'{t:.1f}' for t in times)}")
+    print(f"same arrays in all {len(labels)} campaigns: {same}")
     if not same:
         sys.exit(1)
 

@@ -97,16 +97,14 @@ def require_distributed() -> Any:
 
 
 @contextlib.contextmanager
-def connect(scheduler: str, jobs: int) -> Iterator[Any]:
-    """A :class:`distributed.Client` of ``scheduler``: an address, or ``local``.
+def local_cluster(jobs: int) -> Iterator[Any]:
+    """A LocalCluster of ``jobs`` single-threaded worker processes, closed on exit.
 
-    ``local`` starts a LocalCluster of ``jobs`` single-threaded worker
-    processes (netCDF/HDF5 is not thread-safe; one thread per process also
-    keeps the DEM's numpy from fighting itself for cores).
-
-    The client is not made dask's default scheduler: a campaign is a library
-    call, and the caller's own dask work (xarray asks dask for its scheduler
-    when it writes netCDF) must not find a closed client there afterwards.
+    netCDF/HDF5 is not thread-safe, and one thread per process also keeps the
+    DEM's numpy from fighting itself for cores. The workers run without dask's
+    statistical profiler: it samples every task thread's stack every 10 ms,
+    taking the GIL from a DEM step of many small numpy calls each time
+    (docs/CLUSTER.md says how to do the same for workers of one's own).
     """
     distributed = require_distributed()
     import dask
@@ -116,28 +114,41 @@ def connect(scheduler: str, jobs: int) -> Iterator[Any]:
         dask.config.set(
             {
                 "distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
-                # The worker's statistical profiler samples every task thread's stack
-                # every 10 ms, taking the GIL from a DEM step of many small numpy
-                # calls each time: off in the workers this starts (docs/CLUSTER.md
-                # says how to do the same for workers of one's own).
                 "distributed.worker.profile.enabled": False,
             }
         ),
     ):
-        if scheduler == "local":
-            cluster = distributed.LocalCluster(
-                n_workers=jobs,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=logging.CRITICAL,
-            )
-            try:
-                with distributed.Client(cluster, set_as_default=False) as client:
-                    yield client
-            finally:
-                cluster.close()
-            return
+        cluster = distributed.LocalCluster(
+            n_workers=jobs,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+        )
+        try:
+            yield cluster
+        finally:
+            cluster.close()
+
+
+@contextlib.contextmanager
+def connect(scheduler: str, jobs: int) -> Iterator[Any]:
+    """A :class:`distributed.Client` of ``scheduler``: an address, or ``local``.
+
+    ``local`` starts a :func:`local_cluster` of ``jobs`` workers for the
+    client's lifetime.
+
+    The client is not made dask's default scheduler: a campaign is a library
+    call, and the caller's own dask work (xarray asks dask for its scheduler
+    when it writes netCDF) must not find a closed client there afterwards.
+    """
+    distributed = require_distributed()
+    if scheduler == "local":
+        with local_cluster(jobs) as cluster, _quiet_distributed():
+            with distributed.Client(cluster, set_as_default=False) as client:
+                yield client
+        return
+    with _quiet_distributed():
         try:
             client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:
