@@ -35,6 +35,19 @@ CAMPAIGN = {
     "split": "test",
 }
 
+#: The same sites at the study's resolution (``preset="default"``: disks of 0.55-0.70 m,
+#: K0 1.0-2.0): the held-out plan's seed and bins, so its blast sequences share every
+#: other parameter with the held-out campaign's first ones (synth/campaign.py).
+DEFAULT_PRESET_CAMPAIGN = {
+    "sequences": 16,
+    "seed": CAMPAIGN["seed"],
+    "blasts": CAMPAIGN["blasts"],
+    "quiet_fraction": 0.25,
+    "quiet_epochs": CAMPAIGN["quiet_epochs"],
+    "split": "test",
+    "preset": "default",
+}
+
 #: The two-key issue's targets (#14).
 TARGET_DAMAGED_CRITICAL = 0.10
 TARGET_CRITICAL_LEAD = 1.0
@@ -615,6 +628,80 @@ def quiet_table(ev: object, sequences: list) -> str:
     return markdown_table(("sequence", "noise (m)", "missing", "epochs", *shown), rows)
 
 
+def simulated(specs: list, directory: Path, jobs: int, scheduler: str | None) -> None:
+    """Simulate what ``directory`` lacks of ``specs``, recording provenance if it simulated."""
+    from synth.campaign import progress_line, run_campaign_or_exit
+
+    todo = [s for s in specs if not (directory / f"{s.name}.nc").exists()]
+    failed = run_campaign_or_exit(
+        specs, directory, jobs=jobs, scheduler=scheduler, on_done=progress_line
+    )
+    if failed:
+        sys.exit(f"campaign sequences failed: {failed}")
+    if todo and not (directory / "provenance.json").exists():
+        record_provenance(directory)
+
+
+def default_preset_section(
+    directory: Path, model: object, coarse: object, jobs: int, scheduler: str | None
+) -> list[str]:
+    """The shipped warning on the same sites simulated at the study's resolution."""
+    from gprwarn.learn import evaluate as ev
+    from gprwarn.learn.dataset import load_sequences
+    from synth.campaign import PRESET_RANGES, plan
+
+    specs = plan(**DEFAULT_PRESET_CAMPAIGN)  # type: ignore[arg-type]
+    simulated(specs, directory, jobs, scheduler)
+    sequences = load_sequences([str(directory / f"{s.name}.nc") for s in specs], jobs=jobs)
+    result = ev.evaluate_sequences(model, sequences)  # type: ignore[arg-type]
+    two, coarse_two = result.scores["two_key"], coarse.scores["two_key"]  # type: ignore[attr-defined]
+    earlier = two.mean_lead("critical") > coarse_two.mean_lead("critical")
+    more_damaged = two.damaged_critical > coarse_two.damaged_critical
+    fewer_imminent = two.imminent_critical < coarse_two.imminent_critical
+    low, high, _ = PRESET_RANGES["default"]["particle_radius"]
+    k_low, k_high, _ = PRESET_RANGES["default"]["k0"]
+    return [
+        "## At the study's resolution: the same sites, default preset",
+        "",
+        f"`synth.campaign.plan(**{DEFAULT_PRESET_CAMPAIGN})`, kept in "
+        f"`build/campaigns/{directory.name}` ({provenance(directory)}): "
+        f"{len(result.sequences)} sequences, {len(result.collapsing)} of them collapsing, "
+        f"{len(result.quiet)} quiet ({two.quiet_epochs} quiet epochs). Disks of "
+        f"{low:g}-{high:g} m about the default preset's 0.625 m, where the held-out campaign's "
+        f"are 1.15-1.45 m, and K0 drawn from {k_low:g}-{k_high:g} where the held-out "
+        "campaign keeps 1.5; every other parameter of a blast sequence is the held-out "
+        "campaign's sequence of the same name (same seed and index). The model and every "
+        "threshold are the shipped ones, trained and set on the coarse training campaign; "
+        "the baselines' thresholds are set on these quiet sequences, as above. At this "
+        "resolution most roofs sag over several surveys before they go (the crowns of these "
+        "sequences are in `truth_crown_displacement`; docs/CLUSTER.md lists those of four "
+        "20-blast ones), which the "
+        "coarse campaigns seldom give. Against #14's targets:",
+        "",
+        *two_key_text(result, sequences),
+        "",
+        ev.summary_table(result),
+        "",
+        "Two keys, held-out campaign against these sequences: collapse-imminent epochs "
+        f"CRITICAL {100 * coarse_two.imminent_critical:.1f} % against "
+        f"{100 * two.imminent_critical:.1f} %, damaged epochs CRITICAL "
+        f"{100 * coarse_two.damaged_critical:.1f} % against {100 * two.damaged_critical:.1f} %, "
+        f"mean lead to the first CRITICAL {_fmt(coarse_two.mean_lead('critical'))} against "
+        f"{_fmt(two.mean_lead('critical'))} epochs. Where roofs sag, red comes "
+        f"{'earlier' if earlier else 'no earlier'}, and the shipped model, never trained on "
+        f"such sequences, escalates {'more' if more_damaged else 'no more'} damaged rock and "
+        f"gives CRITICAL to {'fewer' if fewer_imminent else 'no fewer'} imminent epochs: "
+        "a training campaign at this resolution (about 2.7 hours of this "
+        "2-core machine, docs/CLUSTER.md) is the next step, not run here. Only "
+        f"{two.quiet_epochs} quiet epochs: one false alarm would be "
+        f"{100 / max(two.quiet_epochs, 1):.2f} %.",
+        "",
+        "Lead times (epochs before collapse):",
+        "",
+        ev.lead_table(result),
+    ]
+
+
 def provenance(directory: Path) -> str:
     """What simulated a campaign directory, from its ``provenance.json``, or "unknown"."""
     import json
@@ -865,7 +952,7 @@ def main() -> None:
     from gprwarn.learn.dataset import load_sequences
     from gprwarn.learn.model import load_learned_model
     from gprwarn.learn.rule import default_model_path
-    from synth.campaign import RANGES, plan, progress_line, run_campaign_or_exit
+    from synth.campaign import RANGES, plan
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, default=ROOT / "build" / "campaigns" / "test")
@@ -894,14 +981,7 @@ def main() -> None:
     args = parser.parse_args()
 
     specs = plan(**CAMPAIGN)
-    todo = [s for s in specs if not (args.campaign / f"{s.name}.nc").exists()]
-    failed = run_campaign_or_exit(
-        specs, args.campaign, jobs=args.jobs, scheduler=args.scheduler, on_done=progress_line
-    )
-    if failed:
-        sys.exit(f"campaign sequences failed: {failed}")
-    if todo and not (args.campaign / "provenance.json").exists():
-        record_provenance(args.campaign)
+    simulated(specs, args.campaign, args.jobs, args.scheduler)
     start = time.perf_counter()
     sequences = load_sequences(
         [str(args.campaign / f"{s.name}.nc") for s in specs], jobs=args.jobs
@@ -1063,6 +1143,10 @@ def main() -> None:
         "sequences where the method never alarmed.",
         "",
         "![lead time per method](evaluation_lead_time.png)",
+        "",
+        *default_preset_section(
+            args.campaign.parent / "test-default", model, result, args.jobs, args.scheduler
+        ),
         "",
         "## Why the model alarmed on quiet epochs, and the gate",
         "",
