@@ -115,6 +115,18 @@ class SequenceSpec:
     k0: float = DEFAULT_K0
     physics: str = "rigid"
 
+    @property
+    def site_id(self) -> str:
+        """The survey's site id: unique across the campaigns one seed plans.
+
+        The same plan at another preset or physics draws the same sequence
+        seeds, so those are in the id (but for the coarse rigid campaigns, whose
+        ids predate them): a store holding both campaigns keeps them apart.
+        """
+        usual = {"preset": "coarse", "physics": "rigid"}
+        kinds = [getattr(self, key) for key in usual if getattr(self, key) != usual[key]]
+        return "-".join(["campaign", *kinds, self.split, self.name, str(self.seed)])
+
     def attrs(self) -> dict[str, Any]:
         """Global attributes recording the spec in the survey file."""
         out: dict[str, Any] = {}
@@ -250,7 +262,7 @@ def simulate_sequence(spec: SequenceSpec) -> Survey:
         scene,
         config,
         epochs=spec.epochs if spec.quiet else None,
-        site_id=f"campaign-{spec.split}-{spec.name}-{spec.seed}",
+        site_id=spec.site_id,
         noise=spec.noise,
         missing_fraction=spec.missing,
     )

@@ -92,6 +92,19 @@ def test_the_default_preset_draws_its_radius_and_k0_and_shares_the_rest(split):
         assert a.k0 == preset("coarse").lateral_stress_ratio and a.physics == "rigid"
 
 
+def test_site_ids_are_unique_across_presets_and_physics():
+    plans = [
+        cp.plan(6, seed=3, quiet_fraction=0.5, preset=p, physics=f)
+        for p in cp.PRESET_RANGES
+        for f in PHYSICS
+    ]
+    ids = [s.site_id for specs in plans for s in specs]
+    assert len(set(ids)) == len(ids)
+    # The coarse rigid campaigns keep the ids their files already carry.
+    spec = cp.plan(1, seed=3)[0]
+    assert spec.site_id == f"campaign-train-seq0000-{spec.seed}"
+
+
 def test_a_spec_is_simulated_with_its_preset_k0_and_physics():
     spec = cp.plan(1, seed=2, preset="default", physics="parallel-bond")[0]
     scene, config = cp.scene_and_config(spec)
