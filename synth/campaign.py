@@ -26,10 +26,10 @@ missing            0 - 0.08             fraction of blocks the survey fails to d
 
 A campaign of the ``default`` preset (:data:`PRESET_RANGES`, ``--preset default``)
 draws the same parameters but for two: ``particle_radius`` 0.55 - 0.70 m, around
-the study's resolution (0.625 m), where a roof's blocks are a dozen disks and can
-crack, not four; and ``k0`` 1.0 - 2.0, the study's horizontal stress ratio 1.5
-+- 0.5, which decides whether the roof is clamped or lets its wedges go. At about
-2.5 core-minutes a sequence it is a cluster's campaign (docs/CLUSTER.md). The
+the study's resolution (0.625 m), where a block holds four times the disks it
+holds at the coarse preset; and ``k0`` 1.0 - 2.0, the default 1.5 +- 0.5, which
+decides whether the roof is clamped or lets its wedges go. At 3-4 core-minutes a
+20-blast sequence it is a cluster's campaign (docs/CLUSTER.md). The
 coarse preset keeps K0 at the scene's 1.5 and draws nothing more, so its
 campaigns are the sequences they were before presets existed.
 
