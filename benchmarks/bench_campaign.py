@@ -119,7 +119,7 @@ def main() -> None:
         ("--jobs 1", {"jobs": 1}),
         ("--jobs 2 (process pool)", {"jobs": 2}),
         ("--scheduler local --jobs 2 (LocalCluster)", {"jobs": 2, "scheduler": "local"}),
-        ("the same LocalCluster, started beforehand", {"jobs": 2}),
+        ("a LocalCluster of 2, started beforehand", {"jobs": 2}),
     ]
     load_before = _load()
     print(f"{len(specs)} coarse sequences of {args.blasts} blasts; load {load_before}")
