@@ -575,8 +575,10 @@ def campaign(
     try:
         check_plan(specs, out)
     except CampaignMismatch as exc:
-        sys.stderr.write(f"Error: {exc}\n")
-        raise SystemExit(2) from None
+        # click's own one line, "Error: ...", exit 2: the option conflicts with --out.
+        conflict = click.ClickException(str(exc))
+        conflict.exit_code = 2
+        raise conflict from None
     skipped = sum((out / f"{s.name}.nc").exists() for s in specs)
     if skipped:
         click.echo(f"{skipped} of {len(specs)} sequences already in {out}, skipped")

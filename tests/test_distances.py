@@ -46,6 +46,23 @@ def test_both_distances_equal_persim_s(pair):
         assert wasserstein(a, b) == pytest.approx(persim.wasserstein(a, b), abs=1e-9)
 
 
+def test_duplicates_and_diagonal_points_by_hand_and_against_persim():
+    # Two hypothesis finds on persim 0.3.0 (the reason for pyproject's 0.3.1 floor).
+    # Two bars (0, 4.75) against one (0, 2.5): one of them goes to the diagonal, 4.75 / 2.
+    a, b = (
+        np.array([[0, 2.5]]),
+        np.array([[0.25, 0.25], [0, 4.75], [0.25, 0.25], [0, 0.25], [0, 4.75]]),
+    )
+    assert bottleneck(a, b) == 2.375 == pytest.approx(persim.bottleneck(a, b), abs=1e-12)
+    # 1-Wasserstein, Euclidean ground metric: (0, 0.25) matches itself, the zero-length
+    # bars cost nothing, (0, 0.5) goes to the diagonal, 0.5 / sqrt(2) away (matching it to
+    # (0, 0.25) instead costs 0.25 + 0.25 / sqrt(2)). persim 0.3.0 said 0.25.
+    a, b = np.array([[0, 0.25]]), np.array([[0, 0], [0, 0], [0, 0.25], [0, 0.5]])
+    expected = 0.5 / math.sqrt(2)
+    assert wasserstein(a, b) == pytest.approx(expected, abs=1e-12)
+    assert persim.wasserstein(a, b) == pytest.approx(expected, abs=1e-9)
+
+
 @settings(max_examples=100, deadline=None)
 @given(diagram_triples())
 def test_they_are_metrics_symmetric_and_with_the_triangle_inequality(triple):
