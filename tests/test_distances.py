@@ -47,7 +47,11 @@ def test_both_distances_equal_persim_s(pair):
 
 
 def test_duplicates_and_diagonal_points_by_hand_and_against_persim():
-    # Two hypothesis finds on persim 0.3.0 (the reason for pyproject's 0.3.1 floor).
+    # Hypothesis finds on persim 0.3.0-0.3.3 (the reason for pyproject's 0.3.4 floor).
+    # Zero-length bars alone: nothing to move, both distances 0 (0.3.3 raised IndexError).
+    a = b = np.array([[0.0, 0.0]])
+    assert bottleneck(a, b) == wasserstein(a, b) == 0.0
+    assert persim.bottleneck(a, b) == persim.wasserstein(a, b) == 0.0
     # Two bars (0, 4.75) against one (0, 2.5): one of them goes to the diagonal, 4.75 / 2.
     a, b = (
         np.array([[0, 2.5]]),
