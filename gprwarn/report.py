@@ -29,13 +29,14 @@ matplotlib runs on the Agg backend (no display needed, safe under cron).
 
 from __future__ import annotations
 
+import functools
 import html
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -109,6 +110,9 @@ class ForecastOverlay:
             )
 
 
+_Draw = TypeVar("_Draw", bound=Callable[..., Any])
+
+
 def _pyplot() -> Any:
     import matplotlib
 
@@ -116,6 +120,23 @@ def _pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _own_style(draw: _Draw) -> _Draw:
+    """Draw with matplotlib's own defaults, whatever the process's settings are.
+
+    The page must look the same and be drawn at all wherever it runs: a
+    user's matplotlibrc, or a library imported beside gprwarn (persim 0.3's
+    landscapes module switches ``text.usetex`` on at import), would otherwise
+    style its charts, and with ``text.usetex`` a tick label needs a LaTeX install.
+    """
+
+    @functools.wraps(draw)
+    def drawn(*args: Any, **kwargs: Any) -> Any:
+        with _pyplot().style.context("default"):
+            return draw(*args, **kwargs)
+
+    return drawn  # type: ignore[return-value]
 
 
 def _time(record: EpochRecord) -> np.datetime64:
@@ -151,6 +172,7 @@ def choose_epochs(records: Sequence[EpochRecord], reference_ns: int, limit: int 
     return unique
 
 
+@_own_style
 def plot_barcode(
     diagrams: Sequence[npt.NDArray[np.float64]], title: str, path: Path, scale: float | None = None
 ) -> Path:
@@ -329,6 +351,7 @@ def _region_text(site: Any, reference: Reference) -> str:
     )
 
 
+@_own_style
 def plot_longest_h1(
     records: Sequence[EpochRecord],
     reference: Reference,
@@ -414,6 +437,7 @@ def plot_longest_h1(
     return _save(fig, path)
 
 
+@_own_style
 def plot_h1_count(records: Sequence[EpochRecord], reference: Reference, path: Path) -> Path:
     """The number of H1 bars against epoch, with what noise alone gives on the reference."""
     plt = _pyplot()

@@ -115,6 +115,20 @@ def test_report_writes_pictures_the_index_shows(tmp_path, store):
     assert "CRITICAL" in page and "site-a" in page
 
 
+def test_the_page_ignores_the_process_matplotlib_settings(tmp_path, store):
+    # A matplotlibrc, or a library imported beside gprwarn (persim 0.3.4 switches
+    # text.usetex on at import), must neither restyle the page nor stop it: with
+    # usetex every tick label needs LaTeX. Without a LaTeX install this failed.
+    plain = make_report(store, "site-a", tmp_path / "plain")
+    with matplotlib.rc_context({"text.usetex": True, "lines.linewidth": 9.0}):
+        styled = make_report(store, "site-a", tmp_path / "styled")
+        assert matplotlib.rcParams["text.usetex"]  # the caller's settings are left as they were
+    for name in ("longest_h1.png", "h1_count.png"):
+        a = matplotlib.image.imread(plain.parent / name)
+        b = matplotlib.image.imread(styled.parent / name)
+        assert np.array_equal(a, b)
+
+
 def test_the_page_opens_on_the_level_the_status_command_gives(blast):
     db, index, now_s = blast
     page = index.read_text()
