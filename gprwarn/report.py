@@ -29,14 +29,13 @@ matplotlib runs on the Agg backend (no display needed, safe under cron).
 
 from __future__ import annotations
 
-import functools
 import html
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -53,6 +52,7 @@ from gprwarn.core import (
 )
 from gprwarn.exceptions import ReportError
 from gprwarn.formatting import iso_time
+from gprwarn.plotting import own_style, pyplot
 from gprwarn.site.status import history_rows, site_status, usable, write_history_csv
 from gprwarn.store import EpochRecord, Store
 
@@ -110,35 +110,6 @@ class ForecastOverlay:
             )
 
 
-_Draw = TypeVar("_Draw", bound=Callable[..., Any])
-
-
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _own_style(draw: _Draw) -> _Draw:
-    """Draw with matplotlib's own defaults, whatever the process's settings are.
-
-    The page must look the same and be drawn at all wherever it runs: a
-    user's matplotlibrc, or a library imported beside gprwarn (persim 0.3's
-    landscapes module switches ``text.usetex`` on at import), would otherwise
-    style its charts, and with ``text.usetex`` a tick label needs a LaTeX install.
-    """
-
-    @functools.wraps(draw)
-    def drawn(*args: Any, **kwargs: Any) -> Any:
-        with _pyplot().style.context("default"):
-            return draw(*args, **kwargs)
-
-    return drawn  # type: ignore[return-value]
-
-
 def _time(record: EpochRecord) -> np.datetime64:
     return np.datetime64(int(record.time_ns), "ns")
 
@@ -172,7 +143,7 @@ def choose_epochs(records: Sequence[EpochRecord], reference_ns: int, limit: int 
     return unique
 
 
-@_own_style
+@own_style
 def plot_barcode(
     diagrams: Sequence[npt.NDArray[np.float64]], title: str, path: Path, scale: float | None = None
 ) -> Path:
@@ -181,7 +152,7 @@ def plot_barcode(
     The longest H1 bar, the one the warning tracks, is red and named in the
     legend. Infinite bars are drawn to the right edge with an arrow head.
     """
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.lines import Line2D
 
     finite = [d[np.isfinite(d[:, 1]), 1] for d in diagrams if len(d)]
@@ -351,7 +322,7 @@ def _region_text(site: Any, reference: Reference) -> str:
     )
 
 
-@_own_style
+@own_style
 def plot_longest_h1(
     records: Sequence[EpochRecord],
     reference: Reference,
@@ -365,7 +336,7 @@ def plot_longest_h1(
     every line, not the zero-length bar (a 100 % drop) that a barcode of too
     few blocks gives. ``forecast`` adds its line and band after the latest epoch.
     """
-    plt = _pyplot()
+    plt = pyplot()
     x = _days([r.time_ns for r in records])
     observations = [observe(r) for r in records]
     bands = [drop_band(reference, obs) for obs in observations]
@@ -437,10 +408,10 @@ def plot_longest_h1(
     return _save(fig, path)
 
 
-@_own_style
+@own_style
 def plot_h1_count(records: Sequence[EpochRecord], reference: Reference, path: Path) -> Path:
     """The number of H1 bars against epoch, with what noise alone gives on the reference."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.ticker import MaxNLocator
 
     x = _days([r.time_ns for r in records])
@@ -485,7 +456,7 @@ def plot_h1_count(records: Sequence[EpochRecord], reference: Reference, path: Pa
 def _save(fig: Any, path: Path) -> Path:
     """Write (110 dpi) and close a figure laid out by its constrained layout."""
     fig.savefig(path, dpi=110)
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return path
 
 

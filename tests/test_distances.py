@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import matplotlib
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -14,7 +15,11 @@ from gprwarn.feature_names import DISTANCE_NAMES
 from gprwarn.topology import barcodes
 from gprwarn.topology.distances import bottleneck, diagram_distances, wasserstein
 
-persim = pytest.importorskip("persim", reason="the reference: pip install 'gprwarn[test]'")
+# persim 0.3's landscapes module switches matplotlib's text.usetex on at import: kept
+# from the rest of the session, whose charts would need LaTeX (gprwarn's own drawing
+# ignores the setting; tests/test_report.py).
+with matplotlib.rc_context():
+    persim = pytest.importorskip("persim", reason="the reference: pip install 'gprwarn[test]'")
 
 
 def _diagram(draw: st.DrawFn, size: int) -> np.ndarray:

@@ -72,6 +72,7 @@ from gprwarn.core import Level, relative_drop
 from gprwarn.formatting import markdown_table
 from gprwarn.learn import labels
 from gprwarn.learn.dataset import SiteSequence
+from gprwarn.plotting import own_style, pyplot
 from gprwarn.site.forecast import SHIPPED
 
 #: The study's collapse boundary: the longest H1 bar 0.6 % below the natural state.
@@ -483,12 +484,10 @@ def to_dict(ev: Evaluation) -> dict[str, Any]:
     return out
 
 
+@own_style
 def plot_lead_times(ev: Evaluation, path: str) -> None:
     """Lead time of every method on every collapsing sequence (first alarm, first CRITICAL)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     for ax, kind in zip(axes, ("alarm", "critical"), strict=True):
@@ -521,13 +520,11 @@ def plot_lead_times(ev: Evaluation, path: str) -> None:
     plt.close(fig)
 
 
+@own_style
 def plot_lead_specificity(ev: Evaluation, path: str) -> None:
     """Each method's mean lead to the first CRITICAL against its share of damaged epochs at
     CRITICAL: up and to the left dominates (earlier red, less over-escalation)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7.5, 5))
     points: dict[tuple[float, float], list[str]] = {}
