@@ -77,19 +77,20 @@ def _spread(ms: list[float]) -> str:
     return f"median {ms[len(ms) // 2]:.1f} ms, max {ms[-1]:.1f} ms over {len(ms)} runs"
 
 
-def record_provenance(directory: Path) -> None:
-    """Write ``provenance.json``: the commit of the ``synth`` that simulated the campaign."""
+def simulated(specs: list, directory: Path, jobs: int, scheduler: str | None) -> None:
+    """The campaign step scripts/evaluate.py takes too: simulate what is missing, record
+    provenance if anything was simulated."""
     sys.path.insert(0, str(ROOT / "scripts"))
-    from evaluate import record_provenance as record
+    from evaluate import simulated as simulate
 
-    record(directory)
+    simulate(specs, directory, jobs, scheduler)
 
 
 def main() -> None:
     from gprwarn.learn.dataset import load_sequences
     from gprwarn.learn.inputs import INPUT_VERSION
     from gprwarn.learn.model import save_learned_model, train
-    from synth.campaign import plan, progress_line, run_campaign_or_exit
+    from synth.campaign import plan
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, default=ROOT / "build" / "campaigns" / "train")
@@ -114,14 +115,7 @@ def main() -> None:
 
     start = time.perf_counter()
     specs = plan(**CAMPAIGN)
-    todo = [s for s in specs if not (args.campaign / f"{s.name}.nc").exists()]
-    failed = run_campaign_or_exit(
-        specs, args.campaign, jobs=args.jobs, scheduler=args.scheduler, on_done=progress_line
-    )
-    if failed:
-        sys.exit(f"campaign sequences failed: {failed}")
-    if todo and not (args.campaign / "provenance.json").exists():
-        record_provenance(args.campaign)
+    simulated(specs, args.campaign, args.jobs, args.scheduler)
     t_campaign = time.perf_counter() - start
 
     start = time.perf_counter()
