@@ -114,7 +114,7 @@ MIGRATIONS: tuple[str, ...] = (
     # The site's forecast, JSON, on its latest epoch only (gprwarn.site.forecast).
     "ALTER TABLE epochs ADD COLUMN forecast TEXT NOT NULL DEFAULT '{}'",
     # The reference without its per-block arrays (rows.reference_head), what status
-    # reads; filled for the sites already stored by _fill_reference_heads.
+    # reads; the migration fills it for the sites already stored (rows.reference_head_updates).
     "ALTER TABLE sites ADD COLUMN reference_head TEXT",
 )
 SCHEMA_VERSION = len(MIGRATIONS)
