@@ -56,6 +56,7 @@ from typing import TYPE_CHECKING, Any
 import click
 import numpy as np
 
+from synth.options import physics_option
 from synth.scene import DEFAULT_K0
 from synth.stages import PHYSICS
 
@@ -527,13 +528,7 @@ def progress_line(name: str, error: str | None, seconds: float, done: int, total
     show_default=True,
     help="Scene preset; it sets the ranges of the particle radius (and K0 for default).",
 )
-@click.option(
-    "--physics",
-    type=click.Choice(sorted(PHYSICS)),
-    default="rigid",
-    show_default=True,
-    help="The simulator's physics (python -m synth blast --help).",
-)
+@physics_option
 @click.option(
     "--jobs",
     type=click.IntRange(min=1),

@@ -12,8 +12,9 @@ from gprwarn import __version__
 from synth.blast import STUDY_PEAK_PRESSURE, Pulse
 from synth.campaign import campaign
 from synth.integrator import SimulationError
+from synth.options import physics_option
 from synth.scene import PRESETS, preset
-from synth.stages import DEFAULT_CALIBRATION, PHYSICS, Epoch, RunConfig, with_physics
+from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig, with_physics
 
 
 @click.group()
@@ -56,14 +57,7 @@ def _on_terminal() -> bool:
 @click.option("--missing", type=click.FloatRange(0, 1, max_open=True), default=0.0)
 @click.option("--particle-radius", type=click.FloatRange(min=0, min_open=True), default=None)
 @click.option("--site-id", default="synth", show_default=True)
-@click.option(
-    "--physics",
-    type=click.Choice(sorted(PHYSICS)),
-    default="rigid",
-    show_default=True,
-    help="rigid: the shipped model; parallel-bond: bonds with a moment, rolling "
-    "resistance, settle phases ending on their tolerance (docs/SIMULATOR.md).",
-)
+@physics_option
 @click.option(
     "--untracked",
     is_flag=True,
