@@ -475,15 +475,12 @@ def run_campaign_or_exit(
 
     try:
         return run_campaign(specs, out_dir, jobs=jobs, scheduler=scheduler, on_done=on_done)
-    except CampaignMismatch as exc:
+    except (CampaignMismatch, DistributedMissing) as exc:
         sys.stderr.write(f"Error: {exc}\n")
         raise SystemExit(2) from None
     except CampaignStopped as exc:
         sys.stderr.write(f"Error: {exc}; the sequences written are whole, a rerun resumes\n")
         raise SystemExit(143) from None
-    except DistributedMissing as exc:
-        sys.stderr.write(f"Error: {exc}\n")
-        raise SystemExit(2) from None
     except SchedulerLost as exc:
         sys.stderr.write(f"Error: {exc}\n")
         raise SystemExit(1) from None
