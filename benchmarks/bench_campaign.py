@@ -26,6 +26,13 @@ best split of them over two workers (every assignment tried), and the split a
 pool makes (each sequence, in order, to the worker free first). Timings are
 noisy on a shared machine: the table also prints the load average before and
 after.
+
+Then the scoring (``load_sequences``, what ``gprwarn evaluate`` and ``train``
+spend their time on: ingest into a scratch store, noise band, barcodes) of the
+files just simulated, the same four ways; it checks that every way gives the
+same sites (the model's inputs bit for bit). ``--score DIR`` times the scoring
+alone, of the campaign in DIR (the held-out ``build/campaigns/test``, say):
+8 files score in seconds, too few to see more than the cluster's start.
 """
 
 from __future__ import annotations
@@ -43,10 +50,10 @@ from typing import Any
 
 import numpy as np
 
+from gprwarn.cluster import local_cluster
 from gprwarn.formatting import markdown_table
 from gprwarn.survey import read_survey
 from synth.campaign import plan, run_campaign
-from synth.cluster import local_cluster
 
 
 def _load() -> str:
@@ -108,19 +115,64 @@ def in_order(seconds: list[float], workers: int = 2) -> float:
     return max(free)
 
 
+RUNS = [
+    ("--jobs 1", {"jobs": 1}),
+    ("--jobs 2 (process pool)", {"jobs": 2}),
+    ("--scheduler local --jobs 2 (LocalCluster)", {"jobs": 2, "scheduler": "local"}),
+    ("a LocalCluster of 2, started beforehand", {"jobs": 2}),
+]
+
+
+def scoring(files: list[str]) -> list[list[str]]:
+    """Score ``files`` the four ways of :data:`RUNS`; the table's rows, checked alike."""
+    from gprwarn.learn.dataset import load_sequences
+
+    rates: dict[str, float] = {}
+    inputs: dict[str, list[bytes]] = {}
+    for label, kwargs in RUNS:
+        with contextlib.ExitStack() as stack:
+            if label == RUNS[-1][0]:
+                cluster = stack.enter_context(local_cluster(2))
+                kwargs = {**kwargs, "scheduler": cluster.scheduler_address}
+            start = time.perf_counter()
+            sites = load_sequences(files, **kwargs)  # type: ignore[arg-type]
+            seconds = time.perf_counter() - start
+        rates[label] = len(files) / seconds
+        inputs[label] = [s.site_id.encode() + s.inputs(2).tobytes() for s in sites]
+        print(f"scoring, {label}: {seconds:.1f} s", flush=True)
+    same = all(inputs[label] == inputs[RUNS[0][0]] for label in inputs)
+    print(f"same sites and inputs all four ways: {same}")
+    if not same:
+        sys.exit(1)
+    one, pool = rates[RUNS[0][0]], rates[RUNS[1][0]]
+    return [
+        [label, f"{rate:.2f}", f"{1 / rate:.2f}", f"{rate / one:.2f}",
+         f"{rate / pool:.2f}" if k >= 2 else ""]
+        for k, (label, rate) in enumerate(rates.items())
+    ]  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", type=int, default=8)
     parser.add_argument("--blasts", type=int, default=12)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--score",
+        type=Path,
+        default=None,
+        help="time the scoring alone, of the campaign in this directory",
+    )
     args = parser.parse_args()
+    if args.score is not None:
+        files = sorted(args.score.glob("*.nc"))
+        print(f"scoring {len(files)} files of {args.score}; load {_load()}")
+        rows = scoring([str(p) for p in files])
+        print(markdown_table(["run", "files/s", "wall s/file", "x --jobs 1", "x --jobs 2"], rows))
+        print(f"load average after: {_load()}; cores: {os.cpu_count()}")
+        return
     specs = plan(args.sequences, seed=args.seed, blasts=args.blasts, quiet_fraction=0.0)
-    runs = [
-        ("--jobs 1", {"jobs": 1}),
-        ("--jobs 2 (process pool)", {"jobs": 2}),
-        ("--scheduler local --jobs 2 (LocalCluster)", {"jobs": 2, "scheduler": "local"}),
-        ("a LocalCluster of 2, started beforehand", {"jobs": 2}),
-    ]
+    runs = RUNS
     load_before = _load()
     print(f"{len(specs)} coarse sequences of {args.blasts} blasts; load {load_before}")
     rates: dict[str, float] = {}
@@ -152,6 +204,8 @@ def main() -> None:
             print(f"{label}: {seconds:.1f} s", flush=True)
         labels = [label for label, _ in runs]
         same = all(_same(dirs[labels[0]], dirs[k]) for k in labels[1:])
+        scored = sorted(dirs[labels[0]].glob("*.nc"))
+        score_rows = scoring([str(p) for p in scored])
     one, pool = rates[labels[0]], rates[labels[1]]
     rows = [
         [label, f"{rates[label]:.3f}", f"{1 / rates[label]:.1f}", f"{cpu[label]:.1f}",
@@ -173,6 +227,11 @@ def main() -> None:
     print(f"load average before / after: {load_before} / {_load()}; cores: {os.cpu_count()}")
     print(f"--jobs 1 seconds per sequence: {' '.join(f'{t:.1f}' for t in times)}")
     print(f"same arrays in all {len(labels)} campaigns: {same}")
+    print()
+    print(f"scoring the {len(scored)} files above")
+    print(
+        markdown_table(["run", "files/s", "wall s/file", "x --jobs 1", "x --jobs 2"], score_rows)
+    )
     if not same:
         sys.exit(1)
 

@@ -92,6 +92,25 @@ class LabelError(ValueError):
     """A survey lacks the ground truth the states are defined from."""
 
 
+class ClusterError(RuntimeError):
+    """Work sent to a dask cluster (``--scheduler``) could not be done there."""
+
+
+class DistributedMissing(ClusterError):
+    """A scheduler was asked for but dask.distributed is not installed.
+
+    A usage error (exit 2): the message says what to install.
+    """
+
+
+class SchedulerLost(ClusterError):
+    """The dask scheduler could not be reached, or went away while work was on it."""
+
+
+class TaskLost(ClusterError):
+    """A task lost its worker more often than the scheduler allows (``KilledWorker``)."""
+
+
 class IngestInterrupted(KeyboardInterrupt):
     """An ingest stopped on Ctrl-C (SIGINT): the files it did finish, and those it did not.
 

@@ -77,17 +77,10 @@ def _spread(ms: list[float]) -> str:
     return f"median {ms[len(ms) // 2]:.1f} ms, max {ms[-1]:.1f} ms over {len(ms)} runs"
 
 
-def simulated(specs: list, directory: Path, jobs: int, scheduler: str | None) -> None:
-    """The campaign step scripts/evaluate.py takes too: simulate what is missing, record
-    provenance if anything was simulated."""
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from evaluate import simulated as simulate
-
-    simulate(specs, directory, jobs, scheduler)
-
-
 def main() -> None:
-    from gprwarn.learn.dataset import load_sequences
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from evaluate import scored, simulated  # the evaluation's own campaign and scoring steps
+
     from gprwarn.learn.inputs import INPUT_VERSION
     from gprwarn.learn.model import save_learned_model, train
     from synth.campaign import plan
@@ -98,7 +91,7 @@ def main() -> None:
     parser.add_argument(
         "--scheduler",
         metavar="ADDRESS",
-        help="simulate the campaign on dask.distributed: a scheduler's address "
+        help="simulate and score the campaign on dask.distributed: a scheduler's address "
         "(tcp://host:8786) or 'local' (docs/CLUSTER.md)",
     )
     parser.add_argument(
@@ -119,8 +112,8 @@ def main() -> None:
     t_campaign = time.perf_counter() - start
 
     start = time.perf_counter()
-    sequences = load_sequences(
-        [str(args.campaign / f"{s.name}.nc") for s in specs], jobs=args.jobs
+    sequences = scored(
+        [str(args.campaign / f"{s.name}.nc") for s in specs], args.jobs, args.scheduler
     )
     t_features = time.perf_counter() - start
     start = time.perf_counter()

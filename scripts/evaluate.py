@@ -506,13 +506,13 @@ def untracked_text(tracked: object, untracked: object, seconds: float) -> list[s
     ]
 
 
-def untracked_section(campaign: Path, tracked: object, jobs: int) -> list[str]:
+def untracked_section(
+    campaign: Path, tracked: object, jobs: int, scheduler: str | None
+) -> list[str]:
     """Issue #20's section: the held-out files without block identities, against tracked."""
-    from gprwarn.learn.dataset import load_sequences
-
     started = time.perf_counter()
     out = campaign.parent / "test-untracked"
-    sequences = load_sequences(untracked_files(campaign, out), jobs=jobs)
+    sequences = scored(untracked_files(campaign, out), jobs, scheduler)
     score = untracked_score(sequences)
     seconds = time.perf_counter() - started
     return [
@@ -642,17 +642,28 @@ def simulated(specs: list, directory: Path, jobs: int, scheduler: str | None) ->
         record_provenance(directory)
 
 
+def scored(paths: list[str], jobs: int, scheduler: str | None) -> list:
+    """The files as sites (``load_sequences``), on the cluster when given one; a cluster's
+    trouble is one line and exit 1."""
+    from gprwarn.exceptions import ClusterError
+    from gprwarn.learn.dataset import load_sequences
+
+    try:
+        return load_sequences(paths, jobs=jobs, scheduler=scheduler)
+    except ClusterError as exc:
+        sys.exit(f"Error: {exc}")
+
+
 def default_preset_section(
     directory: Path, model: object, coarse: object, jobs: int, scheduler: str | None
 ) -> list[str]:
     """The shipped warning on the same sites simulated at the study's resolution."""
     from gprwarn.learn import evaluate as ev
-    from gprwarn.learn.dataset import load_sequences
     from synth.campaign import PRESET_RANGES, plan
 
     specs = plan(**DEFAULT_PRESET_CAMPAIGN)  # type: ignore[arg-type]
     simulated(specs, directory, jobs, scheduler)
-    sequences = load_sequences([str(directory / f"{s.name}.nc") for s in specs], jobs=jobs)
+    sequences = scored([str(directory / f"{s.name}.nc") for s in specs], jobs, scheduler)
     result = ev.evaluate_sequences(model, sequences)  # type: ignore[arg-type]
     two, coarse_two = result.scores["two_key"], coarse.scores["two_key"]  # type: ignore[attr-defined]
     earlier = two.mean_lead("critical") > coarse_two.mean_lead("critical")
@@ -949,7 +960,6 @@ def standing_table(ev: object) -> str:
 def main() -> None:
     from gprwarn.learn import evaluate as ev
     from gprwarn.learn import labels
-    from gprwarn.learn.dataset import load_sequences
     from gprwarn.learn.model import load_learned_model
     from gprwarn.learn.rule import default_model_path
     from synth.campaign import RANGES, plan
@@ -961,7 +971,7 @@ def main() -> None:
     parser.add_argument(
         "--scheduler",
         metavar="ADDRESS",
-        help="simulate the campaign on dask.distributed: a scheduler's address "
+        help="simulate and score the campaigns on dask.distributed: a scheduler's address "
         "(tcp://host:8786) or 'local' (docs/CLUSTER.md)",
     )
     parser.add_argument("--docs", type=Path, default=ROOT / "docs")
@@ -981,11 +991,10 @@ def main() -> None:
     args = parser.parse_args()
 
     specs = plan(**CAMPAIGN)
-    simulated(specs, args.campaign, args.jobs, args.scheduler)
+    cluster = (args.jobs, args.scheduler)
+    simulated(specs, args.campaign, *cluster)
     start = time.perf_counter()
-    sequences = load_sequences(
-        [str(args.campaign / f"{s.name}.nc") for s in specs], jobs=args.jobs
-    )
+    sequences = scored([str(args.campaign / f"{s.name}.nc") for s in specs], *cluster)
     model = load_learned_model(args.model)
     candidate = load_learned_model(args.candidate) if args.candidate.is_file() else None
     result = ev.evaluate_sequences(
@@ -995,13 +1004,13 @@ def main() -> None:
     training = None
     train_dir = args.train_campaign
     if (train_dir / "campaign.json").is_file():  # the default model's campaign, for the diagnosis
-        training = load_sequences([str(train_dir)], jobs=args.jobs)
+        training = scored([str(train_dir)], *cluster)
     plot = args.docs / "evaluation_lead_time.png"
     ev.plot_lead_times(result, str(plot))
     specificity = args.docs / "evaluation_lead_specificity.png"
     ev.plot_lead_specificity(result, str(specificity))
-    framed_sequences = load_sequences(
-        frame_error_files(args.campaign, args.campaign.parent / "test-frame"), jobs=args.jobs
+    framed_sequences = scored(
+        frame_error_files(args.campaign, args.campaign.parent / "test-frame"), *cluster
     )
     framed = ev.evaluate_sequences(model, framed_sequences)
     forecasts = ev.forecast_scores(
@@ -1124,7 +1133,7 @@ def main() -> None:
         "",
         *frame_error_table(result, framed, framed_sequences),
         "",
-        *untracked_section(args.campaign, result, args.jobs),
+        *untracked_section(args.campaign, result, *cluster),
         "",
         "## Against the targets",
         "",

@@ -317,13 +317,13 @@ def run_campaign(
     ------
     CampaignMismatch
         ``out_dir`` holds a campaign planned otherwise; nothing is written.
-    synth.cluster.DistributedMissing
+    gprwarn.exceptions.DistributedMissing
         A scheduler was asked for without dask.distributed installed.
-    synth.cluster.SchedulerLost
+    gprwarn.exceptions.SchedulerLost
         The scheduler is unreachable or went away; what was written is whole.
     """
     if scheduler is not None:
-        from synth.cluster import require_distributed
+        from gprwarn.cluster import require_distributed
 
         require_distributed()  # before anything is written
     out = Path(out_dir)
@@ -471,7 +471,7 @@ def run_campaign_or_exit(
     asked for without dask.distributed installed, 1 when the scheduler is
     unreachable or went away (the files written are whole; a rerun resumes).
     """
-    from synth.cluster import DistributedMissing, SchedulerLost
+    from gprwarn.exceptions import DistributedMissing, SchedulerLost
 
     try:
         return run_campaign(specs, out_dir, jobs=jobs, scheduler=scheduler, on_done=on_done)

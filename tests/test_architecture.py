@@ -30,6 +30,7 @@ LAYERS: dict[str, int] = {
     "gprwarn.picks": 0,
     "gprwarn.topology": 0,
     "gprwarn.lssvm": 0,
+    "gprwarn.cluster": 0,
     # 1: the warning core and the store interface (stdlib only)
     "gprwarn.core": 1,
     "gprwarn.store": 1,

@@ -10,20 +10,16 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import shutil
-import signal
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import dask
-import distributed
 import netCDF4
 import numpy as np
 import pytest
+from dask_clusters import killing_a_busy_worker, local_cluster, scheduler_and_worker, wait_for
 
 from gprwarn.survey import read_survey
 from synth import campaign as cp
@@ -77,15 +73,8 @@ def reference(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def cluster():
     """A real two-process LocalCluster on 127.0.0.1, shared by the tests of this module."""
-    with dask.config.set({"distributed.scheduler.allowed-failures": 3}):
-        with distributed.LocalCluster(
-            n_workers=2,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-        ) as c:
-            yield c
+    with local_cluster(2) as c:
+        yield c
 
 
 def test_a_cluster_writes_the_same_files_as_one_process(tmp_path, reference, cluster):
@@ -124,41 +113,15 @@ def test_a_cluster_rerun_computes_only_what_is_missing(tmp_path, reference, clus
     assert_same_campaign(reference, tmp_path)
 
 
-def _kill_a_busy_worker(address: str, killed: list[str], stop: threading.Event) -> None:
-    """SIGKILL the process of the first worker seen running a task; record the task."""
-
-    def executing(dask_worker) -> list[str]:
-        return [str(ts.key) for ts in dask_worker.state.tasks.values() if ts.state == "executing"]
-
-    with distributed.Client(address, set_as_default=False) as client:
-        while not stop.is_set() and not killed:
-            for worker, keys in client.run(executing).items():
-                if keys:
-                    pid = client.run(os.getpid, workers=[worker])[worker]
-                    killed.extend(keys)
-                    os.kill(pid, signal.SIGKILL)
-                    return
-            stop.wait(0.05)
-
-
 def test_a_killed_worker_s_sequence_is_run_again_elsewhere(tmp_path, reference, cluster):
-    killed: list[str] = []
-    stop = threading.Event()
-    killer = threading.Thread(
-        target=_kill_a_busy_worker, args=(cluster.scheduler_address, killed, stop)
-    )
-    killer.start()
     progress = []
-    try:
+    with killing_a_busy_worker(cluster.scheduler_address) as killed:
         failed = cp.run_campaign(
             tiny_plan(),
             tmp_path,
             scheduler=cluster.scheduler_address,
             on_done=lambda *a: progress.append(a),
         )
-    finally:
-        stop.set()
-        killer.join()
     assert killed, "no worker was caught running a task"
     # No client left behind as dask's default scheduler (xarray would ask it to write netCDF).
     assert dask.config.get("scheduler", None) is None
@@ -166,51 +129,15 @@ def test_a_killed_worker_s_sequence_is_run_again_elsewhere(tmp_path, reference, 
     # every sequence exactly once, the killed one included, and the same files as --jobs 1
     names = [p[0] for p in progress]
     assert sorted(names) == sorted(s.name for s in tiny_plan())
-    assert any(key.startswith(f"synth-{name}-") for key in killed for name in names)
+    # the killed task's key is synth-INDEX-RUN
+    assert {tiny_plan()[int(key.split("-")[1])].name for key in killed} <= set(names)
     assert_same_campaign(reference, tmp_path)
     assert no_temporary_files(tmp_path)
 
 
-def _dask(*args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-
-
-def _wait_for(predicate, what: str, limit: float = 60.0) -> None:
-    deadline = time.monotonic() + limit
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"gave up waiting for {what}")
-        time.sleep(0.1)
-
-
 def test_a_lost_scheduler_stops_the_campaign_in_one_line_and_a_rerun_resumes(tmp_path):
-    address_file = tmp_path / "scheduler.json"
     out = tmp_path / "campaign"
-    scheduler = _dask(
-        "distributed.cli.dask_scheduler",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        "0",
-        "--no-dashboard",
-        "--scheduler-file",
-        str(address_file),
-    )
-    worker = None
-    try:
-        _wait_for(address_file.exists, "the scheduler's address file")
-        address = json.loads(address_file.read_text())["address"]
-        worker = _dask(
-            "distributed.cli.dask_worker",
-            address,
-            "--nthreads",
-            "1",
-            "--no-dashboard",
-            "--host",
-            "127.0.0.1",
-        )
+    with scheduler_and_worker(tmp_path) as (address, scheduler):
         args = ["--sequences", "4", "--seed", "5", "--blasts", "1", "--quiet-epochs", "2"]
         args += ["--out", str(out)]
         run = subprocess.Popen(
@@ -219,14 +146,9 @@ def test_a_lost_scheduler_stops_the_campaign_in_one_line_and_a_rerun_resumes(tmp
             stderr=subprocess.PIPE,
             text=True,
         )
-        _wait_for(lambda: any(out.glob("*.nc")), "the first survey file")
+        wait_for(lambda: any(out.glob("*.nc")), "the first survey file")
         scheduler.kill()
         stdout, stderr = run.communicate(timeout=60)
-    finally:
-        for proc in (scheduler, worker):
-            if proc is not None and proc.poll() is None:
-                proc.kill()
-                proc.wait()
     assert run.returncode == 1, stdout + stderr
     assert "Traceback" not in stderr
     errors = [line for line in stderr.splitlines() if line.startswith("Error")]
@@ -307,7 +229,7 @@ def test_the_scripts_pass_the_scheduler_on(tmp_path, script):
 def test_an_unreachable_scheduler_is_one_line(tmp_path):
     out = tmp_path / "c"
     code = (
-        "import synth.cluster; synth.cluster.CONNECT_TIMEOUT = 1\n"  # not the 30 s default
+        "import gprwarn.cluster; gprwarn.cluster.CONNECT_TIMEOUT = 1\n"  # not the 30 s default
         "from synth.cli import main\n"
         f"main(['campaign', '--sequences', '2', '--out', {str(out)!r}, "
         "'--scheduler', 'tcp://127.0.0.1:9'])"

@@ -9,17 +9,21 @@ from typing import Any
 
 import click
 
-from gprwarn.cli.options import jobs_option, json_option
+from gprwarn.cli.options import jobs_option, json_option, scheduler_option
 
 
-def _sequences(paths: tuple[str, ...], jobs: int) -> Any:
+def _sequences(command: str, paths: tuple[str, ...], jobs: int, scheduler: str | None) -> Any:
+    from gprwarn.exceptions import ClusterError, DistributedMissing
     from gprwarn.learn.dataset import load_sequences
 
     try:
-        return load_sequences(list(paths), jobs=jobs)
+        return load_sequences(list(paths), jobs=jobs, scheduler=scheduler)
     except ValueError as exc:
         click.echo(f"REJECTED {exc}", err=True)
         raise SystemExit(1) from None
+    except ClusterError as exc:  # a usage error when it is what to install
+        click.echo(f"gprwarn {command}: {exc}", err=True)
+        raise SystemExit(2 if isinstance(exc, DistributedMissing) else 1) from None
 
 
 @click.command()
@@ -40,8 +44,18 @@ def _sequences(paths: tuple[str, ...], jobs: int) -> Any:
     help="The inputs the model reads: 1 the topology alone (the shipped model), "
     "2 also the movement channel (docs/EVALUATION.md, 'Model inputs').",
 )
-@jobs_option("Worker processes for the barcodes of the files.")
-def train(paths: tuple[str, ...], output: Path, name: str, input_version: int, jobs: int) -> None:
+@jobs_option(
+    "Worker processes for the barcodes of the files (with --scheduler local: the cluster's)."
+)
+@scheduler_option
+def train(
+    paths: tuple[str, ...],
+    output: Path,
+    name: str,
+    input_version: int,
+    jobs: int,
+    scheduler: str | None,
+) -> None:
     """Train the learned warning model on labelled survey files (campaigns) in PATHS.
 
     Labels come from the files' ground truth (truth_crown_displacement and
@@ -51,7 +65,7 @@ def train(paths: tuple[str, ...], output: Path, name: str, input_version: int, j
     from gprwarn.learn.model import save_learned_model
     from gprwarn.learn.model import train as fit
 
-    sequences = _sequences(paths, jobs)
+    sequences = _sequences("train", paths, jobs, scheduler)
     try:
         model = fit(sequences, name=name, input_version=input_version)
     except (LabelError, ValueError) as exc:
@@ -80,8 +94,17 @@ def train(paths: tuple[str, ...], output: Path, name: str, input_version: int, j
     help="Model file (default: the shipped model).",
 )
 @json_option("Print one JSON document.")
-@jobs_option("Worker processes for the barcodes of the files.")
-def evaluate(paths: tuple[str, ...], model_path: str | None, as_json: bool, jobs: int) -> None:
+@jobs_option(
+    "Worker processes for the barcodes of the files (with --scheduler local: the cluster's)."
+)
+@scheduler_option
+def evaluate(
+    paths: tuple[str, ...],
+    model_path: str | None,
+    as_json: bool,
+    jobs: int,
+    scheduler: str | None,
+) -> None:
     """Score the learned model and two simple alarms on labelled survey files in PATHS.
 
     Prints the per-epoch confusion tables, the detection of collapse-imminent
@@ -99,7 +122,7 @@ def evaluate(paths: tuple[str, ...], model_path: str | None, as_json: bool, jobs
     except (LearnedModelError, ModelFileError) as exc:
         click.echo(f"INVALID {exc}", err=True)
         raise SystemExit(1) from None
-    sequences = _sequences(paths, jobs)
+    sequences = _sequences("evaluate", paths, jobs, scheduler)
     try:
         result = ev.evaluate_sequences(model, sequences)
     except LabelError as exc:

@@ -46,6 +46,18 @@ def jobs_option(help: str = "Worker processes.") -> Callable[[F], F]:
     )
 
 
+def scheduler_option(command: F) -> F:
+    """``--scheduler ADDRESS|local``: do the command's many tasks on dask.distributed."""
+    return click.option(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS|local",
+        help="Score on dask.distributed, one task per site: a scheduler's address "
+        "(tcp://host:8786) or 'local' (a LocalCluster of --jobs workers); needs "
+        "pip install 'gprwarn[distributed]' (docs/CLUSTER.md).",
+    )(command)
+
+
 def parse_duration(text: str) -> float:
     """Seconds in ``"90"``, ``"90s"``, ``"15m"``, ``"36h"``, ``"2d"`` or ``"1w"``."""
     match = _DURATION.match(text)

@@ -9,6 +9,8 @@ monitoring path imports this module.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 import os
 import tempfile
@@ -74,7 +76,12 @@ class SiteSequence:
 
 
 def load_sequences(
-    paths: Sequence[str], *, settings: Any = None, db: str | None = None, jobs: int = 1
+    paths: Sequence[str],
+    *,
+    settings: Any = None,
+    db: str | None = None,
+    jobs: int = 1,
+    scheduler: str | None = None,
 ) -> list[SiteSequence]:
     """Ingest survey files into a scratch store and return each site as a :class:`SiteSequence`.
 
@@ -91,18 +98,34 @@ def load_sequences(
     db
         The scratch store; a temporary file (removed afterwards) when None.
     jobs
-        Worker processes for the barcodes (``ingest_paths``).
+        Worker processes for the barcodes (``ingest_paths``); with
+        ``scheduler="local"``, the LocalCluster's workers.
+    scheduler
+        Score on dask.distributed (:mod:`gprwarn.cluster`): a scheduler's
+        address (``tcp://host:8786``) or ``"local"``. Each site is one task,
+        ingested into a scratch store of its own on a worker, which is sent
+        the files' bytes (no shared filesystem); the sequences are the ones
+        this machine would give. None: this machine only.
 
     Raises
     ------
     ValueError
         When a file is rejected (the message names the file, the field and
         the rule) or no file is found.
+    gprwarn.exceptions.ClusterError
+        With ``scheduler``: dask.distributed is not installed, the scheduler
+        is unreachable or went away, or a site's task lost its worker too often.
     """
     files = expand_paths(paths)
     if not files:
         raise ValueError("no survey file given")
     settings = settings or WarningSettings()
+    if scheduler is not None:
+        if db is not None:
+            raise ValueError(
+                "a scratch store (db) is not used on a cluster: give one or the other"
+            )
+        return _load_on_cluster(files, settings, scheduler, jobs)
     with tempfile.TemporaryDirectory(prefix="gprwarn-learn-") as tmp:
         store_path = db or os.path.join(tmp, "scratch.sqlite")
         # No forecasts: nothing reads them here, and they would cost seconds per site.
@@ -146,3 +169,88 @@ def load_sequences(
                     )
                 )
     return out
+
+
+def _site_groups(files: Sequence[str]) -> list[list[str]]:
+    """The files by site, each site's in the caller's order, sites by their first file.
+
+    A site's files must be ingested together, in order (its first founds it);
+    a file whose site cannot be read here goes alone, and ingesting it says why.
+    """
+    import netCDF4
+
+    groups: dict[str, list[str]] = {}
+    for path in files:
+        try:
+            with netCDF4.Dataset(path) as ds:
+                site = f"site {str(ds.getncattr('site_id')).strip()}"
+        except Exception:  # unreadable, or no site_id: the reader names the problem
+            site = f"file {path}"
+        groups.setdefault(site, []).append(path)
+    return list(groups.values())
+
+
+def _file_bytes(path: str) -> tuple[str, bytes | None]:
+    """A file's name and bytes; None for a file that is not there (its task says so)."""
+    try:
+        with open(path, "rb") as f:
+            return path, f.read()
+    except FileNotFoundError:
+        return path, None
+    except OSError as exc:
+        raise ValueError(f"{path}: (file): cannot be read: {exc.strerror or exc}") from None
+
+
+def load_site_task(files: list[tuple[str, bytes | None]], settings: Any) -> list[SiteSequence]:
+    """Run on a worker: one site's files (name, bytes) as :func:`load_sequences` gives them.
+
+    The bytes are written under the files' own names into a scratch directory
+    and ingested into a scratch store there; the sequences and any error name
+    the caller's files, not the scratch copies. A file without bytes (not
+    found by the caller) is rejected as a missing file is.
+    """
+    with tempfile.TemporaryDirectory(prefix="gprwarn-score-") as tmp:
+        names: dict[str, str] = {}  # scratch copy -> the caller's name
+        for k, (name, data) in enumerate(files):
+            copy = os.path.join(tmp, str(k), os.path.basename(name))
+            os.mkdir(os.path.dirname(copy))
+            if data is not None:
+                with open(copy, "wb") as f:
+                    f.write(data)
+            names[copy] = name
+        try:
+            sequences = load_sequences(list(names), settings=settings)
+        except ValueError as exc:
+            message = str(exc)
+            for copy, name in names.items():
+                message = message.replace(copy, name)
+            raise ValueError(message) from None
+    return [dataclasses.replace(s, source=names[s.source]) for s in sequences]
+
+
+def _load_on_cluster(
+    files: Sequence[str], settings: Any, scheduler: str, jobs: int
+) -> list[SiteSequence]:
+    from gprwarn.cluster import as_completed
+
+    groups = _site_groups(files)
+    tasks = ([_file_bytes(path) for path in group] for group in groups)  # read as sent
+    by_group: dict[int, list[SiteSequence]] = {}
+    errors: dict[int, BaseException] = {}
+    for k, sequences, error in as_completed(
+        functools.partial(load_site_task, settings=settings),
+        tasks,
+        scheduler=scheduler,
+        jobs=jobs,
+        name="gprwarn-score",
+    ):
+        if error is not None:
+            errors[k] = error
+        else:
+            by_group[k] = sequences
+    if errors:  # every rejected file named, in the caller's order, as ingest_paths does
+        ordered = [errors[k] for k in sorted(errors)]
+        if all(isinstance(e, ValueError) for e in ordered):
+            raise ValueError("; ".join(str(e) for e in ordered))
+        raise next(e for e in ordered if not isinstance(e, ValueError))  # a cluster's trouble
+    return [s for k in range(len(groups)) for s in by_group[k]]
