@@ -30,8 +30,11 @@ from gprwarn.survey import Survey, write_survey
 ROOT = Path(__file__).resolve().parent.parent
 PROC = Path("/proc/self/stat").exists()
 LEVELS = ("OK", "WARNING", "CRITICAL", "UNKNOWN")
-#: Files in the batch the signal tests interrupt: enough that it is still running.
-N_BATCH = 80
+#: Files in the batch the signal tests interrupt: enough that it is still running when
+#: the test, having seen 5 epochs stored, sends the signal. With --jobs 2 a site's
+#: one-epoch files store in a burst of about 7 ms each once the site is founded: 80 left
+#: half a second, which a busy test process (a full run's garbage collections) once missed.
+N_BATCH = 400
 
 
 def _run(*args: str, env: dict | None = None):
