@@ -13,6 +13,13 @@ over ``--repeats`` of ``fit(history).predict(5, return_interval=True)``, for
 the default before this version (``selection="one_se", window=5``, no damped
 trend) and the current default, interleaved in one run so that both see the
 same machine load, and their ratio.
+
+``--long`` times instead what a site's forecast costs as its history grows
+(``gprwarn.site.forecast``: the LS-SVM of the four features the warning uses,
+``LAGS`` and ``COVERAGE`` as ingest runs it, on random-walk features): fitted
+on the whole history, the reference, against the last ``LSSVM_HISTORY``
+epochs that ingest fits on, side by side in one run. Up to that length the two
+are the same fit.
 """
 
 from __future__ import annotations
@@ -49,11 +56,37 @@ def timed(params: dict, column: np.ndarray) -> float:
     return time.perf_counter() - start
 
 
+def long_histories(lengths: tuple[int, ...] = (21, 64, 100, 200, 400)) -> None:
+    """The site forecast's LS-SVM fit by history length: whole history against the last
+    ``LSSVM_HISTORY`` epochs (one fit each: the long ones take seconds)."""
+    from gprwarn.site.forecast import COVERAGE, LAGS, LSSVM_HISTORY
+
+    def fit_s(matrix: np.ndarray) -> float:
+        start = time.perf_counter()
+        FeatureForecaster(lags=LAGS, coverage=COVERAGE).fit(matrix).predict(5)
+        return time.perf_counter() - start
+
+    rng = np.random.default_rng(0)
+    fit_s(np.cumsum(rng.normal(size=(21, 4)), axis=0))  # imports and first calls
+    print(f"site forecast, 4 features, LAGS {LAGS}; load average {os.getloadavg()[0]:.2f}")
+    print(
+        f"{'epochs':>7} {'whole (ms)':>11} {f'last {LSSVM_HISTORY} (ms)':>13} {'whole/last':>11}"
+    )
+    for n in lengths:
+        matrix = np.cumsum(rng.normal(size=(n, 4)), axis=0)
+        whole, last = fit_s(matrix), fit_s(matrix[-LSSVM_HISTORY:])
+        print(f"{n:>7} {1e3 * whole:>11.0f} {1e3 * last:>13.0f} {whole / last:>11.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--survey", type=Path, default=ROOT / "samples" / "blast20.nc")
+    parser.add_argument("--long", action="store_true", help="the site forecast by history length")
     args = parser.parse_args(argv)
+    if args.long:
+        long_histories()
+        return 0
     values = history(args.survey)
     timed({}, values[:, :1])  # imports and first calls outside the table
     times: dict[str, dict[int, list[float]]] = {c: {f: [] for f in STUDIED} for c in CONFIGS}

@@ -11,6 +11,7 @@ from monitor_sites import epochs_of, site_survey
 from gprwarn.core import H1DropRule, Level, NoiseBand, Observation, Reference, WarningSettings
 from gprwarn.site.forecast import (
     DEFAULT_STEPS,
+    LSSVM_HISTORY,
     PENDING,
     SHIPPED,
     forecast_history,
@@ -223,6 +224,25 @@ def test_the_intervals_hold_the_truth_at_about_their_nominal_rate():
             hits += bound["low"] <= truth <= bound["high"]
             total += 1
     assert 0.8 <= hits / total <= 0.98
+
+
+def test_a_long_history_is_forecast_from_its_recent_epochs_alone():
+    """A year of daily surveys: what happened months ago (a drop that came and went, a day
+    the H1 count was not measured) changes nothing of the forecast, which is the one its
+    last LSSVM_HISTORY epochs give alone."""
+    t = np.arange(365)
+    drops = np.where(t < 300, 0.02 * np.sin(t / 7.0) ** 2, 0.001 + 0.0004 * (t - 300))
+    history = _history(drops)
+    history[10].features["h1_count"] = math.nan
+    whole = forecast_history(_reference(), history, [H1DropRule()], level_now=Level.WARNING)
+    recent = forecast_history(
+        _reference(), history[-LSSVM_HISTORY:], [H1DropRule()], level_now=Level.WARNING
+    )
+    assert whole["steps"] == recent["steps"]
+    assert whole["methods"]["lssvm"]["models"] == recent["methods"]["lssvm"]["models"]
+    assert "h1_count held" not in whole["methods"]["lssvm"]["models"]  # the old gap: nothing
+    for h, step in enumerate(whole["steps"], start=1):  # the recent trend, carried on
+        assert step["drop"]["value"] == pytest.approx(drops[-1] + 0.0004 * h, abs=1e-6)
 
 
 def test_forecast_series_gives_the_band_of_one_feature():

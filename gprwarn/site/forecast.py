@@ -87,6 +87,11 @@ FORECAST_FEATURES: tuple[str, ...] = (
 LAGS = 2
 #: Nominal coverage of every interval and range.
 COVERAGE = 0.9
+#: Epochs of a site's history the LS-SVM learns from, the latest ones. Its fits grow
+#: as the cube of the history, so a site surveyed for years would pay seconds at every
+#: ingest (docs/MONITORING.md), for a model of the last two changes that the recent
+#: regime serves best anyway. Every campaign sequence is shorter: there it sees all.
+LSSVM_HISTORY = 64
 #: A velocity is movement, not noise, beyond this many of its standard deviations.
 VELOCITY_Z = 2.0
 #: Fewest velocities the inverse-velocity line is fitted on.
@@ -351,12 +356,14 @@ class _Paths:
 
 
 def _lssvm_paths(matrix: FloatArray, steps: int) -> _Paths:
-    """The forecaster's prediction and bounds; features with a gap are held at their last."""
-    ok = np.all(np.isfinite(matrix), axis=0, keepdims=False)
+    """The forecaster's prediction and bounds from the last :data:`LSSVM_HISTORY` epochs;
+    features with a gap there are held at their last value."""
+    recent = matrix[-LSSVM_HISTORY:]
+    ok = np.all(np.isfinite(recent), axis=0, keepdims=False)
     point, low, high = (_hold_last(matrix, steps) for _ in range(3))
     chosen = ["held (not finite at every epoch)"] * matrix.shape[1]
     if ok.any():
-        model = FeatureForecaster(lags=LAGS, coverage=COVERAGE).fit(matrix[:, ok])
+        model = FeatureForecaster(lags=LAGS, coverage=COVERAGE).fit(recent[:, ok])
         p, lo, hi = model.predict(steps, return_interval=True)
         point[:, ok], low[:, ok], high[:, ok] = p, lo, hi
         for j, name in zip(np.flatnonzero(ok), model.chosen_, strict=True):
