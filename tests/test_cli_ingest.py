@@ -30,11 +30,8 @@ from gprwarn.survey import Survey, write_survey
 ROOT = Path(__file__).resolve().parent.parent
 PROC = Path("/proc/self/stat").exists()
 LEVELS = ("OK", "WARNING", "CRITICAL", "UNKNOWN")
-#: Files in the batch the signal tests interrupt: enough that it is still running when
-#: the test, having seen 5 epochs stored, sends the signal. With --jobs 2 a site's
-#: one-epoch files store in a burst of about 7 ms each once the site is founded: 80 left
-#: half a second, which a busy test process (a full run's garbage collections) once missed.
-N_BATCH = 400
+#: Files in the batch the signal tests interrupt: enough that it is still running.
+N_BATCH = 80
 
 
 def _run(*args: str, env: dict | None = None):
@@ -80,6 +77,16 @@ def _gone(pgid: int, limit_s: float = 30) -> bool:
     return True
 
 
+#: ``gprwarn ingest`` as a terminal starts it: with Ctrl-C's default action. A test
+#: run launched in the background of a script (``cmd &``) inherits SIGINT ignored, and a
+#: Python started so keeps ignoring it, as every Unix program does: then Ctrl-C never
+#: reaches the ingest, which is right for it and no test of Ctrl-C.
+_AS_FROM_A_TERMINAL = (
+    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "sys.argv[0] = 'gprwarn'; runpy.run_module('gprwarn', run_name='__main__')"
+)
+
+
 class _Ingest:
     """``python -m gprwarn ingest ...`` in a session of its own, output to files."""
 
@@ -88,7 +95,7 @@ class _Ingest:
         with open(self.out, "w") as out, open(self.err, "w") as err:
             # Files, not pipes: a child that outlived its parent would hold a pipe open.
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "gprwarn", "ingest", *args],
+                [sys.executable, "-c", _AS_FROM_A_TERMINAL, "ingest", *args],
                 stdout=out,
                 stderr=err,
                 start_new_session=True,
