@@ -23,9 +23,11 @@ import distributed
 
 
 @contextlib.contextmanager
-def local_cluster(workers: int = 2) -> Iterator[distributed.LocalCluster]:
-    """A LocalCluster of single-threaded worker processes with dask's default retries."""
-    with dask.config.set({"distributed.scheduler.allowed-failures": 3}):
+def local_cluster(
+    workers: int = 2, allowed_failures: int = 3
+) -> Iterator[distributed.LocalCluster]:
+    """A LocalCluster of single-threaded worker processes (dask's default retries: 3)."""
+    with dask.config.set({"distributed.scheduler.allowed-failures": allowed_failures}):
         with distributed.LocalCluster(
             n_workers=workers,
             threads_per_worker=1,

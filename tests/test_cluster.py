@@ -26,7 +26,7 @@ from monitor_sites import epochs_of, site_survey
 from gprwarn.cli import main
 from gprwarn.cluster import TASKS_PER_THREAD, as_completed
 from gprwarn.core import WarningSettings
-from gprwarn.exceptions import SchedulerLost
+from gprwarn.exceptions import SchedulerLost, TaskLost
 from gprwarn.learn.dataset import SiteSequence, load_sequences
 from gprwarn.survey import write_survey
 from synth import campaign as cp
@@ -148,6 +148,16 @@ def test_a_killed_worker_s_site_is_scored_again_elsewhere(files, here, cluster):
     assert all(key.startswith("gprwarn-score-") for key in killed)
     assert dask.config.get("scheduler", None) is None  # no client left as dask's default
     assert_same_sites(here, there)
+
+
+def test_a_site_whose_task_loses_its_worker_too_often_is_named(files):
+    with local_cluster(1, allowed_failures=0) as fragile:  # the first loss is one too many
+        with killing_a_busy_worker(fragile.scheduler_address) as killed:
+            with pytest.raises(TaskLost) as lost:
+                load_sequences(files[:2], settings=FAST, scheduler=fragile.scheduler_address)
+    assert killed
+    k = int(killed[0].split("-")[2])  # gprwarn-score-INDEX-RUN: the site the worker ran
+    assert str(lost.value).startswith(f"{files[k]}: KilledWorker")
 
 
 def test_a_lost_scheduler_stops_the_work_at_once(tmp_path):

@@ -232,6 +232,7 @@ def _load_on_cluster(
     files: Sequence[str], settings: Any, scheduler: str, jobs: int
 ) -> list[SiteSequence]:
     from gprwarn.cluster import as_completed
+    from gprwarn.exceptions import TaskLost
 
     groups = _site_groups(files)
     tasks = ([_file_bytes(path) for path in group] for group in groups)  # read as sent
@@ -244,7 +245,9 @@ def _load_on_cluster(
         jobs=jobs,
         name="gprwarn-score",
     ):
-        if error is not None:
+        if isinstance(error, TaskLost):  # say whose task it was
+            errors[k] = TaskLost(f"{', '.join(groups[k])}: {error}")
+        elif error is not None:
             errors[k] = error
         else:
             by_group[k] = sequences
