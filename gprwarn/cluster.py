@@ -102,7 +102,9 @@ def local_cluster(jobs: int) -> Iterator[Any]:
             n_workers=jobs,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            # The scheduler serves HTTP (health, metrics) even without a dashboard, on
+            # 8787 unless told: a port of the system's choosing never meets another's.
+            dashboard_address=":0",
             silence_logs=logging.CRITICAL,
         )
         try:

@@ -33,7 +33,7 @@ def local_cluster(
             threads_per_worker=1,
             processes=True,
             host="127.0.0.1",
-            dashboard_address=None,
+            dashboard_address=":0",  # not 8787: HTTP is served without a dashboard too
         ) as cluster:
             yield cluster
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import socket
 import subprocess
 import sys
 import threading
@@ -212,6 +213,27 @@ def test_the_commands_score_on_a_cluster(files, cluster, tmp_path, command):
 
 def _run(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+
+
+def test_a_local_cluster_says_nothing_of_its_own_when_dask_s_port_is_taken(files):
+    """dask serves HTTP on 8787 unless told otherwise, and warns on stderr when that port is
+    another's (a dashboard, a second cluster): the command's output must not carry it."""
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen()
+    except OSError:
+        pass  # someone holds it already: the case to test
+    try:
+        result = _run(
+            "from gprwarn.cli import main\n"
+            f"main(['evaluate', {files[-3]!r}, '--scheduler', 'local', '--json'])"
+        )
+    finally:
+        holder.close()
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    assert json.loads(result.stdout)["sequences"]
 
 
 def test_a_scheduler_without_distributed_installed_says_what_to_install(files):

@@ -52,9 +52,9 @@ def scheduler_option(command: F) -> F:
         "--scheduler",
         default=None,
         metavar="ADDRESS|local",
-        help="Score on dask.distributed, one task per site: a scheduler's address "
-        "(tcp://host:8786) or 'local' (a LocalCluster of --jobs workers); needs "
-        "pip install 'gprwarn[distributed]' (docs/CLUSTER.md).",
+        help="Score on dask.distributed, one task per site: 'local' (a LocalCluster of "
+        "--jobs workers) or a running scheduler's address, tcp://host:8786 (its workers; "
+        "--jobs is not used); needs pip install 'gprwarn[distributed]' (docs/CLUSTER.md).",
     )(command)
 
 
