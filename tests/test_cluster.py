@@ -35,6 +35,9 @@ from synth import campaign as cp
 ROOT = Path(__file__).resolve().parent.parent
 BROKEN = ROOT / "tests" / "data" / "broken"
 FAST = WarningSettings(noise_samples=16)
+#: A noise band of many draws: a site's task takes about a second, long enough for a test
+#: to catch its worker at it (with FAST's 0.1 s it could be missed).
+SLOW = WarningSettings(noise_samples=1000)
 
 
 @pytest.fixture(scope="module")
@@ -142,20 +145,20 @@ def test_a_rejected_or_missing_file_is_named_as_on_this_machine(files, tmp_path,
     assert "gprwarn-score-" not in str(remote.value)  # no worker's scratch copy named
 
 
-def test_a_killed_worker_s_site_is_scored_again_elsewhere(files, here, cluster):
+def test_a_killed_worker_s_site_is_scored_again_elsewhere(files, cluster):
     with killing_a_busy_worker(cluster.scheduler_address) as killed:
-        there = load_sequences(files, settings=FAST, scheduler=cluster.scheduler_address)
+        there = load_sequences(files[:2], settings=SLOW, scheduler=cluster.scheduler_address)
     assert killed, "no worker was caught running a task"
     assert all(key.startswith("gprwarn-score-") for key in killed)
     assert dask.config.get("scheduler", None) is None  # no client left as dask's default
-    assert_same_sites(here, there)
+    assert_same_sites(load_sequences(files[:2], settings=SLOW), there)
 
 
 def test_a_site_whose_task_loses_its_worker_too_often_is_named(files):
     with local_cluster(1, allowed_failures=0) as fragile:  # the first loss is one too many
         with killing_a_busy_worker(fragile.scheduler_address) as killed:
             with pytest.raises(TaskLost) as lost:
-                load_sequences(files[:2], settings=FAST, scheduler=fragile.scheduler_address)
+                load_sequences(files[:2], settings=SLOW, scheduler=fragile.scheduler_address)
     assert killed
     k = int(killed[0].split("-")[2])  # gprwarn-score-INDEX-RUN: the site the worker ran
     assert str(lost.value).startswith(f"{files[k]}: KilledWorker")
