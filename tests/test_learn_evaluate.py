@@ -148,7 +148,9 @@ def test_evaluate_command(tmp_path):
     result = CliRunner().invoke(main, ["evaluate", str(data), "--model", str(model)])
     assert result.exit_code == 0, result.output
     assert "2 sequences: 1 collapsing, 1 quiet" in result.output
-    for name in ev.METHODS:
+    summary = result.output.split("true state against level")[0]
+    for name in (*ev.METHODS, *ev.DIAGNOSTICS):  # each row of the summary has its table
+        assert f"| {name} |" in summary
         assert f"{name}: true state against level" in result.output
     result = CliRunner().invoke(main, ["evaluate", str(data), "--model", str(model), "--json"])
     doc = json.loads(result.output)

@@ -138,7 +138,7 @@ def evaluate(
         f"{len(result.quiet)} quiet; model {path}\n\n"
     )
     out.write(ev.summary_table(result) + "\n\n")
-    for name in ev.METHODS:
+    for name in ev.methods(result):  # every row of the summary, diagnostics included
         out.write(
             f"{name}: true state against level\n{ev.confusion_table(result.scores[name])}\n\n"
         )
