@@ -45,6 +45,7 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -123,19 +124,27 @@ RUNS = [
 ]
 
 
-def scoring(files: list[str]) -> list[list[str]]:
-    """Score ``files`` the four ways of :data:`RUNS`; the table's rows, checked alike."""
+@contextlib.contextmanager
+def way(label: str, kwargs: dict[str, Any]) -> Iterator[dict[str, Any]]:
+    """The keywords of one of :data:`RUNS`; the last one's LocalCluster is started here,
+    before the caller's clock, and closed after it."""
+    if label != RUNS[-1][0]:
+        yield kwargs
+        return
+    with local_cluster(2) as cluster:
+        yield {**kwargs, "scheduler": cluster.scheduler_address}
+
+
+def scoring(files: list[str]) -> str:
+    """Score ``files`` the four ways of :data:`RUNS`, checked alike; the table."""
     from gprwarn.learn.dataset import load_sequences
 
     rates: dict[str, float] = {}
     inputs: dict[str, list[bytes]] = {}
     for label, kwargs in RUNS:
-        with contextlib.ExitStack() as stack:
-            if label == RUNS[-1][0]:
-                cluster = stack.enter_context(local_cluster(2))
-                kwargs = {**kwargs, "scheduler": cluster.scheduler_address}
+        with way(label, kwargs) as run_kwargs:
             start = time.perf_counter()
-            sites = load_sequences(files, **kwargs)  # type: ignore[arg-type]
+            sites = load_sequences(files, **run_kwargs)
             seconds = time.perf_counter() - start
         rates[label] = len(files) / seconds
         inputs[label] = [s.site_id.encode() + s.inputs(2).tobytes() for s in sites]
@@ -145,11 +154,12 @@ def scoring(files: list[str]) -> list[list[str]]:
     if not same:
         sys.exit(1)
     one, pool = rates[RUNS[0][0]], rates[RUNS[1][0]]
-    return [
+    rows = [
         [label, f"{rate:.2f}", f"{1 / rate:.2f}", f"{rate / one:.2f}",
          f"{rate / pool:.2f}" if k >= 2 else ""]
         for k, (label, rate) in enumerate(rates.items())
     ]  # fmt: skip
+    return markdown_table(["run", "files/s", "wall s/file", "x --jobs 1", "x --jobs 2"], rows)
 
 
 def main() -> None:
@@ -167,12 +177,10 @@ def main() -> None:
     if args.score is not None:
         files = sorted(args.score.glob("*.nc"))
         print(f"scoring {len(files)} files of {args.score}; load {_load()}")
-        rows = scoring([str(p) for p in files])
-        print(markdown_table(["run", "files/s", "wall s/file", "x --jobs 1", "x --jobs 2"], rows))
+        print(scoring([str(p) for p in files]))
         print(f"load average after: {_load()}; cores: {os.cpu_count()}")
         return
     specs = plan(args.sequences, seed=args.seed, blasts=args.blasts, quiet_fraction=0.0)
-    runs = RUNS
     load_before = _load()
     print(f"{len(specs)} coarse sequences of {args.blasts} blasts; load {load_before}")
     rates: dict[str, float] = {}
@@ -180,20 +188,17 @@ def main() -> None:
     dirs: dict[str, Path] = {}
     one_by_one: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
-        for label, kwargs in runs:
+        for label, kwargs in RUNS:
             out = Path(tmp) / str(len(dirs))
-            with contextlib.ExitStack() as stack:
-                if label == runs[-1][0]:
-                    cluster = stack.enter_context(local_cluster(2))
-                    kwargs = {**kwargs, "scheduler": cluster.scheduler_address}
+            with way(label, kwargs) as run_kwargs:
                 start, cpu_start = time.perf_counter(), _cpu()
                 failed = run_campaign(
                     specs,
                     out,
                     on_done=(lambda name, _e, t, *_: one_by_one.setdefault(name, t))
-                    if label == runs[0][0]
+                    if label == RUNS[0][0]
                     else None,
-                    **kwargs,  # type: ignore[arg-type]
+                    **run_kwargs,
                 )
                 seconds = time.perf_counter() - start
             cpu[label] = (_cpu() - cpu_start) / len(specs)
@@ -202,10 +207,10 @@ def main() -> None:
             rates[label] = len(specs) / seconds
             dirs[label] = out
             print(f"{label}: {seconds:.1f} s", flush=True)
-        labels = [label for label, _ in runs]
+        labels = [label for label, _ in RUNS]
         same = all(_same(dirs[labels[0]], dirs[k]) for k in labels[1:])
         scored = sorted(dirs[labels[0]].glob("*.nc"))
-        score_rows = scoring([str(p) for p in scored])
+        score_table = scoring([str(p) for p in scored])
     one, pool = rates[labels[0]], rates[labels[1]]
     rows = [
         [label, f"{rates[label]:.3f}", f"{1 / rates[label]:.1f}", f"{cpu[label]:.1f}",
@@ -229,9 +234,7 @@ def main() -> None:
     print(f"same arrays in all {len(labels)} campaigns: {same}")
     print()
     print(f"scoring the {len(scored)} files above")
-    print(
-        markdown_table(["run", "files/s", "wall s/file", "x --jobs 1", "x --jobs 2"], score_rows)
-    )
+    print(score_table)
     if not same:
         sys.exit(1)
 

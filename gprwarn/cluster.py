@@ -188,14 +188,16 @@ def as_completed(
                 futures.append(client.submit(function, item, key=key, pure=False))
             return futures
 
+        lost = f"lost the dask scheduler at {scheduler}"
+
         def room() -> int:
             # A client that has lost its scheduler would wait CONNECT_TIMEOUT to be told.
             if client.status != "running":
-                raise SchedulerLost(f"lost the dask scheduler at {scheduler}")
+                raise SchedulerLost(lost)
             try:
                 threads = sum(client.nthreads().values())
             except OSError:
-                raise SchedulerLost(f"lost the dask scheduler at {scheduler}") from None
+                raise SchedulerLost(lost) from None
             return max(TASKS_PER_THREAD * threads, 2) - len(index)
 
         done = distributed.as_completed(
@@ -207,7 +209,7 @@ def as_completed(
             try:
                 outcome = k, future.result(), None
             except CancelledError:  # the client cancels every future when the scheduler goes
-                raise SchedulerLost(f"lost the dask scheduler at {scheduler}") from None
+                raise SchedulerLost(lost) from None
             except distributed.KilledWorker as exc:
                 outcome = k, None, TaskLost(f"{type(exc).__name__}: {exc}")
             except Exception as exc:  # the task's own error, raised again here
