@@ -1,6 +1,12 @@
 """Build the shipped default model: fixed-seed campaign, training, gprwarn/data/default_model.json.
 
     python scripts/build_default_model.py --jobs 2
+    python scripts/build_default_model.py --jobs 2 --untracked   # default_model_untracked.json
+
+``--untracked`` trains the model of sites without block identities on the same
+campaign with its identities removed (``synth.untracked``, copies kept in
+``build/campaigns/train-untracked``), its operating point allowing no alarm on the
+training epochs labelled stable (:data:`UNTRACKED_FALSE_ALARM_TARGET`).
 
 The campaign is resumable (``--campaign`` keeps it; a rerun simulates only
 what is missing), so a rebuild after a change of the inputs or labels costs
@@ -30,6 +36,16 @@ CAMPAIGN = {
     "quiet_epochs": 20,
     "split": "train",
 }
+
+#: Seed of the training campaign's untracked copies (the held-out copies use
+#: ``evaluate.UNTRACKED_SEED``).
+TRAIN_UNTRACKED_SEED = 21
+#: False alarms the untracked model's operating point allows on the training campaign's
+#: stable epochs: none. Issue #20 asks for no alarm on any quiet epoch of an untracked
+#: site, which has neither a movement key nor a displacement alarm to weigh a topology
+#: alarm against; at the tracked model's 1 % the held-out untracked sites had one
+#: (docs/EVALUATION.md, "Without block identities", says so).
+UNTRACKED_FALSE_ALARM_TARGET = 0.0
 
 _LOAD_PROBE = """
 import sys, time
@@ -79,11 +95,14 @@ def _spread(ms: list[float]) -> str:
 
 def main() -> None:
     sys.path.insert(0, str(ROOT / "scripts"))
-    from evaluate import scored, simulated  # the evaluation's own campaign and scoring steps
+    # The evaluation's own campaign and scoring steps.
+    from evaluate import derived_files, scored, simulated
 
     from gprwarn.learn.inputs import INPUT_VERSION
-    from gprwarn.learn.model import save_learned_model, train
+    from gprwarn.learn.model import FALSE_ALARM_TARGET, save_learned_model, train
+    from gprwarn.learn.rule import default_model_path
     from synth.campaign import plan
+    from synth.untracked import without_identities
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, default=ROOT / "build" / "campaigns" / "train")
@@ -95,7 +114,15 @@ def main() -> None:
         "(tcp://host:8786) or 'local' (docs/CLUSTER.md)",
     )
     parser.add_argument(
-        "--out", type=Path, default=ROOT / "gprwarn" / "data" / "default_model.json"
+        "--untracked",
+        action="store_true",
+        help="train on the campaign without block identities: the model of untracked sites",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="the model file (default gprwarn/data/default_model.json, or "
+        "default_model_untracked.json with --untracked)",
     )
     parser.add_argument(
         "--input-version",
@@ -105,6 +132,8 @@ def main() -> None:
         "reads the movement channel too (build/models/inputs_v2.json, docs/EVALUATION.md)",
     )
     args = parser.parse_args()
+    if args.out is None:
+        args.out = default_model_path("none" if args.untracked else "tracked")
 
     start = time.perf_counter()
     specs = plan(**CAMPAIGN)
@@ -112,12 +141,22 @@ def main() -> None:
     t_campaign = time.perf_counter() - start
 
     start = time.perf_counter()
-    sequences = scored(
-        [str(args.campaign / f"{s.name}.nc") for s in specs], args.jobs, args.scheduler
-    )
+    files = [str(args.campaign / f"{s.name}.nc") for s in specs]
+    target = FALSE_ALARM_TARGET
+    if args.untracked:
+        files = derived_files(
+            args.campaign,
+            args.campaign.parent / f"{args.campaign.name}-untracked",
+            TRAIN_UNTRACKED_SEED,
+            without_identities,
+        )
+        target = UNTRACKED_FALSE_ALARM_TARGET
+    sequences = scored(files, args.jobs, args.scheduler)
     t_features = time.perf_counter() - start
     start = time.perf_counter()
-    model = train(sequences, name="model", input_version=args.input_version)
+    model = train(
+        sequences, name="model", input_version=args.input_version, false_alarm_target=target
+    )
     t_train = time.perf_counter() - start
     model.info["campaign"] = dict(CAMPAIGN)
     prov = args.campaign / "provenance.json"

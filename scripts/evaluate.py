@@ -397,7 +397,7 @@ def forecast_text(test: dict, train: dict | None) -> list[str]:
     return lines
 
 
-def _derived_files(
+def derived_files(
     campaign: Path, out: Path, seed: int, change: Callable[[Survey, int], Survey]
 ) -> list[str]:
     """The campaign's files changed by ``change``, written once into ``out``.
@@ -423,20 +423,24 @@ def frame_error_files(campaign: Path, out: Path) -> list[str]:
     """The campaign's files with survey-frame errors (synth.frame), written once into ``out``."""
     from synth.frame import with_frame_errors
 
-    return _derived_files(campaign, out, FRAME_SEED, lambda s, seed: with_frame_errors(s, seed)[0])
+    return derived_files(campaign, out, FRAME_SEED, lambda s, seed: with_frame_errors(s, seed)[0])
 
 
 def untracked_files(campaign: Path, out: Path) -> list[str]:
     """The campaign's files without block identities (synth.untracked), written into ``out``."""
     from synth.untracked import without_identities
 
-    return _derived_files(campaign, out, UNTRACKED_SEED, without_identities)
+    return derived_files(campaign, out, UNTRACKED_SEED, without_identities)
 
 
-def untracked_score(sequences: list) -> object:
-    """The score of the rules alone (what an untracked site is warned by) on untracked sites."""
+def untracked_scores(sequences: list) -> dict[str, object]:
+    """Scores on untracked sites: the rules alone, the untracked model, and both (as shipped)."""
+    import numpy as np
+
     from gprwarn.learn import evaluate as ev
     from gprwarn.learn import labels
+    from gprwarn.learn.predict import read_model
+    from gprwarn.learn.rule import default_model_path
 
     def truth(s: object, of: object) -> object:
         return of(  # type: ignore[operator]
@@ -448,14 +452,19 @@ def untracked_score(sequences: list) -> object:
 
     states = [truth(s, labels.states_from_truth) for s in sequences]
     collapses = [truth(s, labels.collapse_from_truth) for s in sequences]
-    levels = [ev.rules_levels(s) for s in sequences]
-    return ev.score("untracked rules", levels, states, sequences, collapses)
+    model = read_model(default_model_path("none"))
+    rules = [ev.rules_levels(s) for s in sequences]
+    learned = [ev.model_levels(model, s) for s in sequences]
+    both = [np.maximum(r, m) for r, m in zip(rules, learned, strict=True)]
+    return {
+        name: ev.score(name, levels, states, sequences, collapses)
+        for name, levels in (("rules", rules), ("model", learned), ("rules_and_model", both))
+    }
 
 
-def untracked_text(tracked: object, untracked: object, seconds: float) -> list[str]:
+def untracked_text(tracked: object, untracked: dict[str, object], seconds: float) -> list[str]:
     """Tracked against untracked, side by side, and issue #20's targets in sentences."""
     s = tracked.scores  # type: ignore[attr-defined]
-    u = untracked
     topo, shipped, disp = s["rules_and_model"], s["two_key"], s["displacement"]
 
     def quiet(m: object) -> str:
@@ -469,13 +478,23 @@ def untracked_text(tracked: object, untracked: object, seconds: float) -> list[s
     def crit(m: object) -> str:
         return f"{100 * m.imminent_critical:.1f} %"  # type: ignore[attr-defined]
 
+    def damaged(m: object) -> str:
+        return f"{100 * m.damaged_critical:.1f} %"  # type: ignore[attr-defined]
+
+    def row(name: str, m: object) -> tuple[str, ...]:
+        return (name, quiet(m), crit(m), damaged(m), lead(m))
+
+    u = untracked["rules_and_model"]
+    na = ("not applicable",) * 4
     rows = [
-        ("tracked: topology key (rules and model)", quiet(topo), crit(topo), lead(topo)),
-        ("tracked: two keys, as shipped", quiet(shipped), crit(shipped), lead(shipped)),
-        ("tracked: displacement alarm", quiet(disp), crit(disp), lead(disp)),
-        ("untracked: rules alone, as shipped", quiet(u), crit(u), lead(u)),
-        ("untracked: displacement alarm", "not applicable", "not applicable", "not applicable"),
-        ("untracked: movement key", "not applicable", "not applicable", "not applicable"),
+        row("tracked: topology key (rules and model)", topo),
+        row("tracked: two keys, as shipped", shipped),
+        row("tracked: displacement alarm", disp),
+        row("untracked: rules and the untracked model, as shipped", u),
+        row("untracked: rules alone (`--model none`)", untracked["rules"]),
+        row("untracked: the untracked model alone", untracked["model"]),
+        ("untracked: displacement alarm", *na),
+        ("untracked: movement key", *na),
     ]
     fa = u.quiet_false_alarm  # type: ignore[attr-defined]
     alarms = round(fa * u.quiet_epochs) if math.isfinite(fa) else 0  # type: ignore[attr-defined]
@@ -488,16 +507,17 @@ def untracked_text(tracked: object, untracked: object, seconds: float) -> list[s
                 "method",
                 "quiet epochs alarmed",
                 "collapse-imminent epochs CRITICAL",
+                "damaged epochs CRITICAL",
                 "mean lead to the first alarm, epochs",
             ),
             rows,
         ),
         "",
-        f"- Untracked, quiet epochs alarmed: {alarms} of {u.quiet_epochs} (target "  # type: ignore[attr-defined]
+        f"- Untracked as shipped, quiet epochs alarmed: {alarms} of {u.quiet_epochs} (target "  # type: ignore[attr-defined]
         f"{TARGET_UNTRACKED_QUIET_ALARMS}): "
         f"**{met[alarms <= TARGET_UNTRACKED_QUIET_ALARMS]}**.",
-        f"- Untracked, collapse-imminent epochs CRITICAL: {100 * rate:.1f} % (target >= "
-        f"{100 * TARGET_UNTRACKED_CRITICAL:.0f} %): "
+        f"- Untracked as shipped, collapse-imminent epochs CRITICAL: {100 * rate:.1f} % "
+        f"(target >= {100 * TARGET_UNTRACKED_CRITICAL:.0f} %): "
         f"**{met[rate >= TARGET_UNTRACKED_CRITICAL]}**.",
         f"- Untracked mean lead to the first alarm minus the tracked topology key's: "
         f"{_fmt(gap)} epochs (target within {TARGET_UNTRACKED_LEAD_GAP:g}): "
@@ -510,11 +530,17 @@ def untracked_section(
     campaign: Path, tracked: object, jobs: int, scheduler: str | None
 ) -> list[str]:
     """Issue #20's section: the held-out files without block identities, against tracked."""
+    import json
+
+    from gprwarn.learn.rule import default_model_path
+
     started = time.perf_counter()
     out = campaign.parent / "test-untracked"
     sequences = scored(untracked_files(campaign, out), jobs, scheduler)
-    score = untracked_score(sequences)
+    scores = untracked_scores(sequences)
     seconds = time.perf_counter() - started
+    model = json.loads(default_model_path("none").read_text())
+    info, point = model["info"], model["operating_point"]
     return [
         "## Without block identities",
         "",
@@ -524,12 +550,27 @@ def untracked_section(
         "`build/campaigns/test-untracked`. Such a site's region is the blocks nearest the "
         "opening chosen again in every epoch, its hole measured by the longest H1 bar's "
         'death, its noise band estimated for that choice (docs/TOPOLOGY.md, "Untracked '
-        'sites"); it has no movement key and no learned model (trained on tracked regions): '
-        "the noise-band rules alone warn it, with the shipped settings, nothing fitted. "
+        'sites"); it has no movement key. Its learned model is one trained on untracked '
+        "sites (`gprwarn/data/default_model_untracked.json`, `python "
+        "scripts/build_default_model.py --untracked`: the training campaign with its "
+        "identities removed, the same inputs and the same selection by folds of whole "
+        f"sequences, gamma {info['gamma']:.3g}, sigma {info['sigma']:.3g}, error "
+        f"{info['grouped_error']:.3f} on the folds; operating point allowing "
+        f"{100 * point['false_alarm_target']:g} % alarms on the training campaign's stable "
+        "epochs, the issue's 0 for quiet sites, where the tracked model allows 1 %). "
         "A displacement alarm needs every block matched from survey to survey: it cannot "
         "run on these files.",
         "",
-        *untracked_text(tracked, score, seconds),
+        *untracked_text(tracked, scores, seconds),
+        "",
+        "Looked at once, after the first run of this section: the one quiet epoch the "
+        "shipped combination alarms (`quiet0010`, epoch 6, CRITICAL from the model) is a "
+        "hole grown 3.1 % beyond a band of +-0.33 %, with 4 of its 42 ring blocks "
+        "undetected, the signature of lost ring blocks (docs/TOPOLOGY.md). A gate opening "
+        "on the shrinking edge only, tried on the strength of that, left no quiet epoch "
+        "alarmed but gave CRITICAL to 85.4 % of the collapse-imminent epochs: collapsing "
+        "rings grow the death too. It was not kept, and the figures above are not blind "
+        "to that one look.",
     ]
 
 

@@ -222,3 +222,25 @@ def test_a_forecast_of_too_few_epochs_counts_as_no_number(monkeypatch):
     scores = ev.forecast_scores(None, [falling], [levels], steps=5)
     for s in scores.values():  # red taken as 6 ahead: 8 and 9 against 4
         assert s.errors == [4, 5] and s.answered == 0 and s.safe == 0.0 and s.warned == 0
+
+
+def test_evaluate_without_a_model_scores_untracked_files_with_the_untracked_model(tmp_path):
+    import netCDF4
+    from click.testing import CliRunner
+    from test_learn_model import _ring_file
+
+    from gprwarn.cli import main
+    from gprwarn.learn.rule import default_model_path
+
+    data = tmp_path / "data"
+    data.mkdir()
+    files = [_ring_file(data / "a.nc", "collapse", 1), _ring_file(data / "b.nc", "quiet", 2)]
+    result = CliRunner().invoke(main, ["evaluate", str(data)])
+    assert result.exit_code == 0, result.output
+    assert f"model {default_model_path()}" in result.output
+    for path in files:  # the same rock, said untracked (slot order is the file's own)
+        with netCDF4.Dataset(path, "a") as ds:
+            ds.setncattr("block_tracking", "none")
+    result = CliRunner().invoke(main, ["evaluate", str(data)])
+    assert result.exit_code == 0, result.output
+    assert f"model {default_model_path('none')}" in result.output

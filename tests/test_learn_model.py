@@ -312,6 +312,24 @@ def test_train_command(tmp_path):
     assert "2 sequences, 8 epochs" in result.output
     assert load_learned_model(out).input_version == 2
 
+    # The same rock said untracked trains a model of untracked sites; a mix trains none.
+    import netCDF4
+
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for name, kind, seed in (("c.nc", "collapse", 3), ("d.nc", "quiet", 4)):
+        with netCDF4.Dataset(_ring_file(mixed / name, kind, seed), "a") as ds:
+            ds.setncattr("block_tracking", "none")
+    result = CliRunner().invoke(main, ["train", str(mixed), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "2 sequences of sites without block identities" in result.output
+    assert load_learned_model(out).block_tracking == "none"
+    _ring_file(mixed / "e.nc", "quiet", 5)
+    result = CliRunner().invoke(main, ["train", str(mixed), "-o", str(tmp_path / "no.json")])
+    assert result.exit_code == 1
+    assert "cannot train: the sequences mix tracked and untracked sites" in result.output
+    assert not (tmp_path / "no.json").exists()
+
     bare = tmp_path / "bare"
     bare.mkdir()
     from monitor_sites import site_survey
@@ -427,3 +445,70 @@ def test_operating_point_counts_gated_epochs_as_quiet():
     # no gate: every epoch counts
     point = operating_point(decisions, classes, y, target=0.01)
     assert point["warning"] == pytest.approx(np.sort(warn)[-3])
+
+
+def untracked(seq: SiteSequence) -> SiteSequence:
+    """The same sequence as a site without block identities, its hole read by the bar's death."""
+    import dataclasses
+
+    birth = 2.0
+    reference = dataclasses.replace(
+        seq.reference,
+        block_tracking="none",
+        h1_longest_death=seq.reference.h1_longest_length + birth,
+    )
+    observations = [
+        dataclasses.replace(o, features={**o.features, "h1_longest_birth": birth})
+        for o in seq.observations
+    ]
+    return dataclasses.replace(
+        seq, reference=reference, observations=observations, source="u-" + seq.source
+    )
+
+
+def test_a_model_knows_the_tracking_it_was_trained_on(model, sequences, tmp_path):
+    assert model.block_tracking == "tracked"
+    other = train([untracked(s) for s in sequences])
+    assert other.block_tracking == "none"
+    path = tmp_path / "u.json"
+    save_learned_model(other, path)
+    assert json.loads(path.read_text())["block_tracking"] == "none"
+    assert load_learned_model(path).block_tracking == "none"
+    assert load_learned_model(path, full=True).block_tracking == "none"
+    # A file written before the field existed is a tracked model.
+    save_learned_model(model, path)
+    _rewrite(path, lambda d: d.pop("block_tracking"), reseal=True)
+    assert load_learned_model(path).block_tracking == "tracked"
+    _rewrite(path, lambda d: d.update(block_tracking="sometimes"), reseal=True)
+    with pytest.raises(LearnedModelError, match=r"block_tracking: must be one of"):
+        load_learned_model(path)
+
+
+def test_tracked_and_untracked_sites_do_not_train_one_model(sequences):
+    mixed = [*sequences[:-1], untracked(sequences[-1])]
+    with pytest.raises(ValueError, match=r"mix tracked and untracked sites \(1 of 8.*u-quiet"):
+        train(mixed)
+
+
+def test_a_false_alarm_target_of_0_lets_no_training_stable_epoch_alarm(sequences):
+    """Out-of-site scores recomputed by brute force: none of the stable epochs is above."""
+    from sklearn.model_selection import GroupKFold
+
+    from gprwarn.learn.model import OPERATING_FOLDS, alarm_scores
+    from gprwarn.lssvm import LSSVMClassifier
+
+    strict = train(sequences, false_alarm_target=0.0)
+    assert strict.operating_point["false_alarm_target"] == 0.0
+    X, y, groups = training_set(sequences)
+    warn, crit = np.empty(len(y)), np.empty(len(y))
+    for fit_idx, held in GroupKFold(n_splits=min(OPERATING_FOLDS, 8)).split(X, y, groups):
+        part = LSSVMClassifier(gamma=strict.info["gamma"], sigma=strict.info["sigma"]).fit(
+            X[fit_idx], y[fit_idx]
+        )
+        warn[held], crit[held] = alarm_scores(part.decision_function(X[held]), part.classes_)
+    gates = np.concatenate([seq_gates(s) for s in sequences])
+    first = np.r_[True, groups[1:] != groups[:-1]]
+    stable = (y == State.STABLE) & ~first & gates
+    point = strict.operating_point
+    assert not (warn[stable] > point["warning"]).any()
+    assert not (crit[stable] > point["critical"]).any()

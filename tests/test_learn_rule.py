@@ -182,3 +182,33 @@ def test_ingest_stores_the_models_findings(model, tmp_path):
     rules = [f["rule"] for f in last.findings]
     assert "model" in rules
     assert last.level == Level.CRITICAL
+
+
+def test_the_shipped_untracked_model_loads_and_was_trained_on_untracked_sites():
+    from gprwarn.learn.predict import read_model
+
+    assert learned.default_model_path("none").is_file()  # package data, as the tracked one
+    assert read_model(learned.default_model_path("none")).block_tracking == "none"
+    assert read_model(learned.default_model_path()).block_tracking == "tracked"
+    r = learned.learned_rule_factory(WarningSettings(extra={"model": "default-untracked"}))
+    assert r is not None and r.model.block_tracking == "none"
+
+
+def test_a_new_site_keeps_only_a_model_of_its_own_kind(model, tmp_path):
+    import dataclasses
+
+    tracked_file, untracked_file = tmp_path / "t.json", tmp_path / "u.json"
+    save_learned_model(model, tracked_file)
+    save_learned_model(dataclasses.replace(model, block_tracking="none"), untracked_file)
+    for tracking, default, own, other in (
+        ("tracked", "default", tracked_file, untracked_file),
+        ("none", "default-untracked", untracked_file, tracked_file),
+    ):
+        assert learned.model_for("default", tracking) == default
+        assert learned.model_for("default-untracked", tracking) == default
+        assert learned.model_for(str(own), tracking) == str(own)
+        assert learned.model_for(str(other), tracking) == "none"  # the rules alone
+        assert learned.model_for("none", tracking) == "none"
+        assert learned.model_for(None, tracking) is None
+    with pytest.raises(LearnedModelError, match=r"absent\.json: \(file\): cannot be read"):
+        learned.model_for(str(tmp_path / "absent.json"), "none")

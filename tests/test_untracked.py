@@ -2,8 +2,9 @@
 
 A block column of such a file is only a slot of its epoch. The site's region
 is chosen again in every epoch by geometry, its noise band with it, its
-movement key is off and its learned model not applied; the store keeps the
-tracking a site was founded with and refuses a file of the other.
+movement key is off and its learned model is one trained on untracked sites;
+the store keeps the tracking a site was founded with and refuses a file of the
+other.
 """
 
 from __future__ import annotations
@@ -213,11 +214,47 @@ def test_the_movement_key_is_off_and_says_why(untracked_store):
         assert not any(k.startswith("move_") for k in row)
 
 
-def test_the_learned_model_is_not_applied_to_an_untracked_site(untracked_store):
+def test_an_untracked_site_is_warned_by_the_model_trained_on_untracked_sites(untracked_store):
+    from gprwarn.core import WarningSettings as Settings
+    from gprwarn.site.assess import site_rules
+
     settings = json.loads(_run("site", "--db", str(untracked_store), "u", "--json").stdout)
-    assert settings["warning"]["model"] == "none"
+    assert settings["warning"]["model"] == "default-untracked"
     shipped = json.loads(_run("site", "--db", str(untracked_store), "t", "--json").stdout)
     assert shipped["warning"]["model"] == "default"
+    with open_store(untracked_store, create=False) as store:
+        for site, tracking in (("u", "none"), ("t", "tracked")):
+            stored = Settings.from_dict(store.get_reference(site)[1])
+            models = [r.model for r in site_rules(stored) if hasattr(r, "model")]
+            assert [m.block_tracking for m in models] == [tracking]
+
+
+def test_asking_again_for_the_default_model_is_what_an_untracked_site_has(tmp_path):
+    """`--model default` on a later ingest is the site's own setting, not one it refuses."""
+    db = tmp_path / "db.sqlite"
+    survey = site_survey(site_id="u", convergence=[0.0] * 4)
+    first = _untracked_file(survey, tmp_path / "u.nc")
+    assert _run("ingest", "--db", str(db), str(first)).exit_code == 0
+    later = Survey(**{**survey.__dict__, "times": survey.times + np.timedelta64(30, "D")})
+    second = _untracked_file(later, tmp_path / "u2.nc", seed=3)
+    same = _run("ingest", "--db", str(db), "--model", "default", str(second))
+    assert same.exit_code == 0 and "default-untracked" not in same.output, same.output
+    later = Survey(**{**survey.__dict__, "times": survey.times + np.timedelta64(60, "D")})
+    third = _untracked_file(later, tmp_path / "u3.nc", seed=4)
+    other = _run("ingest", "--db", str(db), "--model", "none", str(third))
+    assert other.exit_code == 0
+    assert "--model none (the site's: default-untracked)" in other.output, other.output
+
+
+def test_a_tracked_model_file_leaves_an_untracked_site_to_the_rules(tmp_path):
+    from gprwarn.learn.rule import default_model_path
+
+    db = tmp_path / "db.sqlite"
+    path = _untracked_file(site_survey(site_id="u", convergence=[0.0] * 4), tmp_path / "u.nc")
+    model = str(default_model_path())  # trained on tracked sites
+    assert _run("ingest", "--db", str(db), "--model", model, str(path)).exit_code == 0
+    settings = json.loads(_run("site", "--db", str(db), "u", "--json").stdout)
+    assert settings["warning"]["model"] == "none"
 
 
 def test_status_and_history_say_which_sites_are_untracked(untracked_store):

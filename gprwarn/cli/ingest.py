@@ -57,7 +57,9 @@ from gprwarn.cli.options import db_option, jobs_option
     show_default=True,
     metavar="FILE|default|none",
     help="Learned model joining the rules for a new site: a model file (gprwarn train), "
-    "'default' for the shipped one, or 'none' for the rules alone.",
+    "'default' for the shipped one (its untracked twin for a site without block "
+    "identities), or 'none' for the rules alone. A model trained on the other kind of "
+    "site is not applied.",
 )
 @click.option(
     "--position-sigma",

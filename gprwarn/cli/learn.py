@@ -74,8 +74,10 @@ def train(
     save_learned_model(model, output)
     info = model.info
     states = ", ".join(f"{k} {v}" for k, v in info["epochs_per_state"].items())
+    kind = "" if model.block_tracking == "tracked" else " of sites without block identities"
     click.echo(
-        f"wrote {output}: {info['sequences']} sequences, {info['epochs']} epochs ({states}); "
+        f"wrote {output}: {info['sequences']} sequences{kind}, {info['epochs']} epochs "
+        f"({states}); "
         f"gamma {info['gamma']:.3g}, sigma {info['sigma']:.3g} (chosen on folds of whole "
         f"sequences: error {info['grouped_error']:.1%}; leave-one-out error "
         f"{info['loo_error']:.1%}; the leave-one-out point gamma "
@@ -91,7 +93,8 @@ def train(
     "model_path",
     type=click.Path(dir_okay=False),
     default=None,
-    help="Model file (default: the shipped model).",
+    help="Model file (default: the shipped model; for files that are all without block "
+    "identities, the shipped untracked model).",
 )
 @json_option("Print one JSON document.")
 @jobs_option(
@@ -116,13 +119,21 @@ def evaluate(
     from gprwarn.learn.rule import default_model_path
     from gprwarn.plainfile import jsonable
 
-    path = model_path or str(default_model_path())
-    try:
-        model = load_learned_model(path)
-    except (LearnedModelError, ModelFileError) as exc:
-        click.echo(f"INVALID {exc}", err=True)
-        raise SystemExit(1) from None
+    def load(path: str) -> Any:
+        try:
+            return load_learned_model(path)
+        except (LearnedModelError, ModelFileError) as exc:
+            click.echo(f"INVALID {exc}", err=True)
+            raise SystemExit(1) from None
+
+    model = load(model_path) if model_path else None  # a bad model fails before any file
     sequences = _sequences("evaluate", paths, jobs, scheduler)
+    path = model_path
+    if model is None:
+        # The shipped model of the sites' kind: untracked files get the untracked one.
+        untracked = bool(sequences) and all(not s.reference.tracked for s in sequences)
+        path = str(default_model_path("none" if untracked else "tracked"))
+        model = load(path)
     try:
         result = ev.evaluate_sequences(model, sequences)
     except LabelError as exc:

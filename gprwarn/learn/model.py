@@ -246,6 +246,7 @@ def train(
     sigma_factors: Sequence[float] = SIGMA_FACTORS,
     selection: str = "grouped",
     input_version: int = INPUT_VERSION,
+    false_alarm_target: float = FALSE_ALARM_TARGET,
 ) -> LearnedModel:
     """Fit the damage-state classifier on the epochs of labelled sequences.
 
@@ -266,11 +267,19 @@ def train(
         errors go into the model's ``info`` whichever is chosen.
     input_version
         Which inputs of :data:`gprwarn.learn.inputs.INPUT_SETS` the model reads.
+    false_alarm_target
+        Share of the training epochs labelled stable the operating point lets
+        alarm (:func:`operating_point`).
+
+    The model's ``block_tracking`` is its sequences': all tracked, or all
+    without block identities (``"none"``), whose inputs differ (the hole read by
+    its death, the region chosen in every epoch).
 
     Raises
     ------
     ValueError
-        When the sequences hold fewer than two states, or for an unknown ``selection``.
+        When the sequences hold fewer than two states, mix tracked and untracked
+        sites, or for an unknown ``selection``.
     """
     from gprwarn.lssvm import LSSVMClassifier, LSSVMClassifierCV
     from gprwarn.lssvm.cv import grouped_cv_errors
@@ -279,6 +288,14 @@ def train(
         raise ValueError(f"selection must be 'grouped' or 'loo', got {selection!r}")
     if input_version not in INPUT_SETS:
         raise ValueError(f"input_version must be one of {sorted(INPUT_SETS)}")
+    kinds = sorted({s.reference.block_tracking for s in sequences})
+    if len(kinds) > 1:
+        untracked = [s.source for s in sequences if s.reference.block_tracking != "tracked"]
+        raise ValueError(
+            f"the sequences mix tracked and untracked sites ({len(untracked)} of "
+            f"{len(sequences)} without block identities, first {untracked[0]}): a model "
+            "learns the inputs of one kind; train one for each"
+        )
     X, y, groups, is_reference, gates = _training_rows(sequences, input_version)
     sigmas = [f * np.sqrt(X.shape[1]) for f in sigma_factors]
     loo = LSSVMClassifierCV(gammas=tuple(gammas), sigmas=sigmas).fit(X, y)
@@ -301,7 +318,9 @@ def train(
     # The reference epoch is the site's zero (every input 0) and never alarmed: leave it out
     # of the calibration, as the evaluation leaves it out of the false-alarm rate.
     keep = ~is_reference
-    point = operating_point(decisions[keep], estimator.classes_, y[keep], gates=gates[keep])
+    point = operating_point(
+        decisions[keep], estimator.classes_, y[keep], target=false_alarm_target, gates=gates[keep]
+    )
     counts = {labels.State(s).label: int((y == s).sum()) for s in np.unique(y)}
     info = {
         "sequences": len(sequences),
@@ -333,6 +352,7 @@ def train(
         info=info,
         operating_point=point,
         gate=GATE,
+        block_tracking=kinds[0] if kinds else "tracked",
     )
 
 
@@ -373,6 +393,7 @@ def model_document(model: LearnedModel) -> dict[str, Any]:
         "info": model.info,
         "operating_point": model.operating_point,
         "gate": model.gate,
+        "block_tracking": model.block_tracking,
         "lssvm": {
             "estimator": lssvm["estimator"],
             "params": lssvm["params"],

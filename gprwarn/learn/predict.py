@@ -1,8 +1,9 @@
 """Applying a learned model: its file format, the numpy predictor, the operating point.
 
 This is the part of :mod:`gprwarn.learn` an ``ingest`` imports, so it stays
-light: the standard library's ``json``, ``hashlib`` and ``base64`` and numpy,
-nothing else (no scikit-learn, no ``tempfile``, no training code). Training,
+light: the standard library's ``json``, ``hashlib`` and ``base64``, numpy, and the
+survey module's constants (which an ingest has loaded already), nothing else (no
+scikit-learn, no training code). Training,
 saving and the full scikit-learn estimator live in :mod:`gprwarn.learn.model`.
 
 The model file (``learn`` format version 2) is one JSON object, plain data
@@ -12,7 +13,7 @@ The model file (``learn`` format version 2) is one JSON object, plain data
      "name": "model", "input_names": [...], "input_version": 1, "trend_epochs": 2,
      "states": [...], "labels": {...}, "info": {...},
      "operating_point": {"warning": w, "critical": c, ...},
-     "gate": "h1_drop_band",
+     "gate": "h1_drop_band", "block_tracking": "tracked",
      "lssvm": {"estimator": "...", "params": {...}, "fitted": {...}},
      "checksum": "sha256:<hex of the canonical JSON of everything else>"}
 
@@ -46,6 +47,7 @@ import numpy.typing as npt
 from gprwarn.exceptions import LearnedModelError
 from gprwarn.learn.inputs import INPUT_NAMES, INPUT_SETS, INPUT_VERSION, TREND_EPOCHS
 from gprwarn.plainfile import checksum, read_json_object
+from gprwarn.survey import BLOCK_TRACKING
 
 LEARN_FORMAT = "gprwarn.learn"
 LEARN_FORMAT_VERSION = 2
@@ -126,6 +128,13 @@ class LearnedModel:
     gate
         :data:`GATE`: no level on an epoch whose longest H1 bar is inside its
         noise band; ``"none"``: the classifier decides every epoch.
+    block_tracking
+        The ``block_tracking`` of the sites it was trained on: ``"tracked"``,
+        or ``"none"`` for surveys without block identities, whose region is
+        chosen in every epoch and whose hole is read by its death
+        (docs/TOPOLOGY.md, "Untracked sites"). A site is warned only by a
+        model trained on its own kind (:func:`gprwarn.learn.rule.model_for`).
+        Files written before the field existed are ``"tracked"``.
     """
 
     estimator: Any
@@ -138,6 +147,7 @@ class LearnedModel:
         default_factory=lambda: {"warning": 0.0, "critical": 0.0}
     )
     gate: str = GATE
+    block_tracking: str = "tracked"
 
     def state_scores(self, X: npt.ArrayLike) -> tuple[npt.NDArray, npt.NDArray]:
         """``(warning score, critical score)`` of input rows (see :func:`alarm_scores`)."""
@@ -359,6 +369,9 @@ def read_model(path: str | os.PathLike[str]) -> LearnedModel:
     name = document["name"]
     if not isinstance(name, str) or not name:
         raise LearnedModelError(file, "name", "must be a non-empty string")
+    tracking = document.get("block_tracking", "tracked")
+    if tracking not in BLOCK_TRACKING:
+        raise LearnedModelError(file, "block_tracking", f"must be one of {list(BLOCK_TRACKING)}")
     trend = document.get("trend_epochs", TREND_EPOCHS)
     if not isinstance(trend, int) or not 0 <= trend <= 100:
         raise LearnedModelError(file, "trend_epochs", "must be an integer in [0, 100]")
@@ -371,4 +384,5 @@ def read_model(path: str | os.PathLike[str]) -> LearnedModel:
         info=dict(document.get("info") or {}),
         operating_point=dict(point),
         gate=str(document["gate"]),
+        block_tracking=str(tracking),
     )

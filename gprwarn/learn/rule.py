@@ -49,11 +49,21 @@ STATE_LEVELS: dict[int, Level | None] = {
 OFF = ("none", "off", "")
 #: ``WarningSettings.extra["model"]`` value naming the shipped model.
 DEFAULT = "default"
+#: The stored setting of a site without block identities founded with :data:`DEFAULT`:
+#: the shipped model trained on such sites.
+DEFAULT_UNTRACKED = "default-untracked"
 
 
-def default_model_path() -> Path:
-    """The model shipped with gprwarn (``gprwarn/data/default_model.json``)."""
-    return Path(__file__).resolve().parent.parent / "data" / "default_model.json"
+def default_model_path(block_tracking: str = "tracked") -> Path:
+    """The model shipped with gprwarn for sites of this ``block_tracking``.
+
+    ``gprwarn/data/default_model.json`` for tracked sites,
+    ``gprwarn/data/default_model_untracked.json`` for sites without block
+    identities (``"none"``), trained on the same campaign with its identities
+    removed (docs/EVALUATION.md, "Without block identities").
+    """
+    name = "default_model.json" if block_tracking == "tracked" else "default_model_untracked.json"
+    return Path(__file__).resolve().parent.parent / "data" / name
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +154,33 @@ def rule_for(chosen: object) -> LearnedRule | None:
         return None
     if str(chosen).strip().lower() == DEFAULT:
         return load_rule(default_model_path())
+    if str(chosen).strip().lower() == DEFAULT_UNTRACKED:
+        return load_rule(default_model_path("none"))
     return load_rule(str(chosen))
+
+
+def model_for(chosen: object, block_tracking: str) -> object:
+    """The model setting a new site of this ``block_tracking`` stores for ``chosen``.
+
+    A model learns the inputs of one kind of site: a tracked region's hole is
+    its longest H1 bar's length on fixed blocks, an untracked one's the bar's
+    death on blocks chosen in every epoch (docs/TOPOLOGY.md). So
+    :data:`DEFAULT` becomes the shipped model of the site's kind, a model file
+    is kept where it was trained on the site's kind, and a model of the other
+    kind gives ``"none"``: the rules alone, as the stored setting then says.
+    None (no model asked) stays None.
+
+    Raises
+    ------
+    LearnedModelError
+        When the model cannot be loaded.
+    """
+    if chosen is None or str(chosen).strip().lower() in OFF:
+        return chosen
+    if str(chosen).strip().lower() in (DEFAULT, DEFAULT_UNTRACKED):
+        return DEFAULT if block_tracking == "tracked" else DEFAULT_UNTRACKED
+    rule = rule_for(chosen)
+    return chosen if rule is not None and rule.model.block_tracking == block_tracking else "none"
 
 
 def learned_rule_factory(settings: Any) -> LearnedRule | None:

@@ -277,7 +277,7 @@ def new_site(survey: Any, settings: WarningSettings, name: str = "(survey)") -> 
         reference_ns=reference.time_ns,
         region_ids=region_ids,
         reference=reference.to_dict(),
-        settings=settings.to_dict(),
+        settings=_site_settings(settings, "tracked").to_dict(),
     )
 
 
@@ -291,9 +291,9 @@ def _untracked_site(
 ) -> SiteRecord:
     """An untracked site: no region ids, no anchors, the band of a region chosen per epoch.
 
-    The learned model is not applied: it was trained on tracked regions, whose
-    features an untracked one does not share (its birth moves with every block
-    that comes or goes at the edge), so the rules alone warn such a site.
+    Its learned model is one trained on untracked sites (:func:`_site_settings`):
+    a tracked region's features are not an untracked one's (its birth moves
+    with every block that comes or goes at the edge).
     """
     center = _center(survey, positions)
     detected = positions[np.isfinite(positions).all(axis=1)]
@@ -329,14 +329,23 @@ def _untracked_site(
             samples=settings.noise_samples,
         )
         reference = dataclasses.replace(reference, band=band)
-    extra = {k: v for k, v in settings.extra.items() if k != "model"}
     return SiteRecord(
         site_id=survey.site_id,
         reference_ns=reference.time_ns,
         region_ids=np.empty(0, dtype=np.int64),
         reference=reference.to_dict(),
-        settings=dataclasses.replace(settings, extra=extra).to_dict(),
+        settings=_site_settings(settings, survey.block_tracking).to_dict(),
     )
+
+
+def _site_settings(settings: WarningSettings, block_tracking: str) -> WarningSettings:
+    """The settings a new site stores: its model one trained on sites of its tracking."""
+    if settings.extra.get("model") is None:
+        return settings
+    from gprwarn.learn.rule import model_for  # only for a site that names a model
+
+    chosen = model_for(settings.extra["model"], block_tracking)
+    return dataclasses.replace(settings, extra={**settings.extra, "model": chosen})
 
 
 def coverage_radius(

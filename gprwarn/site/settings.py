@@ -96,10 +96,18 @@ def settings_not_applied(
     settings = WarningSettings.from_dict(row[1])
     stored = {name: getattr(settings, name, None) for name in INGEST_SETTINGS}
     stored["model"] = _model(settings)
+    wanted = dict(given)
+    if given.get("model") is not None:
+        from gprwarn.learn.rule import model_for  # only when a model was asked for
+
+        # What a site of this tracking founded with the given model would store
+        # ("default" is the untracked default for an untracked site).
+        tracking = Reference.from_dict(row[0]).block_tracking
+        wanted["model"] = model_for(given["model"], tracking)
     return {
         name: (value, stored[name])
         for name, value in given.items()
-        if name in stored and value != stored[name]
+        if name in stored and wanted[name] != stored[name]
     }
 
 
