@@ -41,10 +41,10 @@ CAMPAIGN = {
 #: ``evaluate.UNTRACKED_SEED``).
 TRAIN_UNTRACKED_SEED = 21
 #: False alarms the untracked model's operating point allows on the training campaign's
-#: stable epochs: none. Issue #20 asks for no alarm on any quiet epoch of an untracked
-#: site, which has neither a movement key nor a displacement alarm to weigh a topology
-#: alarm against; at the tracked model's 1 % the held-out untracked sites had one
-#: (docs/EVALUATION.md, "Without block identities", says so).
+#: stable epochs: none, issue #20's target for quiet untracked sites, which have neither a
+#: movement key nor a displacement alarm to weigh a topology alarm against. Chosen after
+#: the first trial at the tracked model's 1 % had alarmed one held-out quiet epoch; 0 %
+#: alarms the same one (docs/EVALUATION.md, "Without block identities").
 UNTRACKED_FALSE_ALARM_TARGET = 0.0
 
 _LOAD_PROBE = """

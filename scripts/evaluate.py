@@ -563,14 +563,17 @@ def untracked_section(
         "",
         *untracked_text(tracked, scores, seconds),
         "",
-        "Looked at once, after the first run of this section: the one quiet epoch the "
-        "shipped combination alarms (`quiet0010`, epoch 6, CRITICAL from the model) is a "
+        "Looked at after the first run of this section, whose untracked model allowed "
+        "the tracked model's 1 % false alarms on its training epochs and gave every "
+        "untracked figure above as it stands; the 0 % of the shipped one was chosen "
+        "after it and alarms the same epoch. That epoch (`quiet0010`, epoch 6, CRITICAL "
+        "from the model) is a "
         "hole grown 3.1 % beyond a band of +-0.33 %, with 4 of its 42 ring blocks "
         "undetected, the signature of lost ring blocks (docs/TOPOLOGY.md). A gate opening "
         "on the shrinking edge only, tried on the strength of that, left no quiet epoch "
         "alarmed but gave CRITICAL to 85.4 % of the collapse-imminent epochs: collapsing "
         "rings grow the death too. It was not kept, and the figures above are not blind "
-        "to that one look.",
+        "to those looks.",
     ]
 
 
