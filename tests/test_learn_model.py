@@ -311,6 +311,18 @@ def test_train_command(tmp_path):
     assert result.exit_code == 0, result.output
     assert "2 sequences, 8 epochs" in result.output
     assert load_learned_model(out).input_version == 2
+    # The operating point's allowance: the library's by default, none on request.
+    from gprwarn.cli.learn import train as train_command
+    from gprwarn.learn.model import FALSE_ALARM_TARGET
+
+    option = next(p for p in train_command.params if p.name == "false_alarm_target")
+    assert option.default == FALSE_ALARM_TARGET
+    assert load_learned_model(out).operating_point["false_alarm_target"] == FALSE_ALARM_TARGET
+    result = CliRunner().invoke(
+        main, ["train", str(tmp_path), "-o", str(out), "--false-alarm-target", "0"]
+    )
+    assert result.exit_code == 0, result.output
+    assert load_learned_model(out).operating_point["false_alarm_target"] == 0.0
 
     # The same rock said untracked trains a model of untracked sites; a mix trains none.
     import netCDF4

@@ -44,6 +44,14 @@ def _sequences(command: str, paths: tuple[str, ...], jobs: int, scheduler: str |
     help="The inputs the model reads: 1 the topology alone (the shipped model), "
     "2 also the movement channel (docs/EVALUATION.md, 'Model inputs').",
 )
+@click.option(
+    "--false-alarm-target",
+    type=click.FloatRange(0.0, 1.0),
+    default=0.01,
+    show_default=True,
+    help="Share of the training epochs labelled stable the operating point lets alarm "
+    "(the shipped untracked model: 0).",
+)
 @jobs_option(
     "Worker processes for the barcodes of the files (with --scheduler local: the cluster's)."
 )
@@ -53,6 +61,7 @@ def train(
     output: Path,
     name: str,
     input_version: int,
+    false_alarm_target: float,
     jobs: int,
     scheduler: str | None,
 ) -> None:
@@ -67,7 +76,12 @@ def train(
 
     sequences = _sequences("train", paths, jobs, scheduler)
     try:
-        model = fit(sequences, name=name, input_version=input_version)
+        model = fit(
+            sequences,
+            name=name,
+            input_version=input_version,
+            false_alarm_target=false_alarm_target,
+        )
     except (LabelError, ValueError) as exc:
         click.echo(f"cannot train: {exc}", err=True)
         raise SystemExit(1) from None
