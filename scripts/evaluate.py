@@ -433,33 +433,12 @@ def untracked_files(campaign: Path, out: Path) -> list[str]:
     return derived_files(campaign, out, UNTRACKED_SEED, without_identities)
 
 
-def untracked_scores(sequences: list) -> dict[str, object]:
+def untracked_scores(model: object, sequences: list) -> dict[str, object]:
     """Scores on untracked sites: the rules alone, the untracked model, and both (as shipped)."""
-    import numpy as np
-
     from gprwarn.learn import evaluate as ev
-    from gprwarn.learn import labels
-    from gprwarn.learn.predict import read_model
-    from gprwarn.learn.rule import default_model_path
 
-    def truth(s: object, of: object) -> object:
-        return of(  # type: ignore[operator]
-            s.truth,  # type: ignore[attr-defined]
-            opening_height=s.opening_height,  # type: ignore[attr-defined]
-            reference=s.reference_index,  # type: ignore[attr-defined]
-            source=s.source,  # type: ignore[attr-defined]
-        )
-
-    states = [truth(s, labels.states_from_truth) for s in sequences]
-    collapses = [truth(s, labels.collapse_from_truth) for s in sequences]
-    model = read_model(default_model_path("none"))
-    rules = [ev.rules_levels(s) for s in sequences]
-    learned = [ev.model_levels(model, s) for s in sequences]
-    both = [np.maximum(r, m) for r, m in zip(rules, learned, strict=True)]
-    return {
-        name: ev.score(name, levels, states, sequences, collapses)
-        for name, levels in (("rules", rules), ("model", learned), ("rules_and_model", both))
-    }
+    scores = ev.evaluate_sequences(model, sequences).scores
+    return {name: scores[name] for name in ("rules", "model", "rules_and_model")}
 
 
 def untracked_text(tracked: object, untracked: dict[str, object], seconds: float) -> list[str]:
@@ -530,17 +509,16 @@ def untracked_section(
     campaign: Path, tracked: object, jobs: int, scheduler: str | None
 ) -> list[str]:
     """Issue #20's section: the held-out files without block identities, against tracked."""
-    import json
-
+    from gprwarn.learn.predict import read_model
     from gprwarn.learn.rule import default_model_path
 
     started = time.perf_counter()
     out = campaign.parent / "test-untracked"
     sequences = scored(untracked_files(campaign, out), jobs, scheduler)
-    scores = untracked_scores(sequences)
+    model = read_model(default_model_path("none"))
+    scores = untracked_scores(model, sequences)
     seconds = time.perf_counter() - started
-    model = json.loads(default_model_path("none").read_text())
-    info, point = model["info"], model["operating_point"]
+    info, point = model.info, model.operating_point
     return [
         "## Without block identities",
         "",
