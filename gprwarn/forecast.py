@@ -46,9 +46,11 @@ default ``"paired"`` takes the one-standard-error choice and keeps it only
 if its relative gain over persistence, origin by origin, is more than two
 standard errors above zero (``docs/LSSVM.md`` section 4 has the figures that
 chose it). Persistence and drift are offered so that the forecaster never
-keeps a model that its own score finds worse than a naive one. With fewer
-than two forward origins (fewer than ``lags + 6`` epochs) the leave-one-out
-score is used.
+keeps a model that its own score finds worse than a naive one. The paired
+rule needs three forward origins (``lags + 7`` epochs): with fewer it keeps
+persistence, since two gains cannot show a consistent one. The other rules,
+with fewer than two forward origins (fewer than ``lags + 6`` epochs), fall
+back on the leave-one-out score.
 
 A multi-step forecast is recursive: each predicted change is appended to the
 context and feeds the next step.
@@ -198,6 +200,12 @@ def _forward_errors(
 #: How many standard errors of the paired gain over persistence the ``"paired"`` rule asks for.
 PAIRED_MARGIN = 2.0
 
+#: The fewest scoring origins on which the ``"paired"`` rule lets a candidate beat persistence.
+#: Two gains give their spread one degree of freedom, so two similar gains pass any margin;
+#: on the training campaign's 8-epoch histories (two origins) the rule was worse than the last
+#: value on three of the four studied features (docs/LSSVM.md, section 4).
+PAIRED_MIN_ORIGINS = 3
+
 
 def _select(residuals: list[FloatArray], rule: str, baseline: int | None = None) -> int:
     """Index of the chosen candidate, given each one's scoring errors.
@@ -228,8 +236,8 @@ def _select(residuals: list[FloatArray], rule: str, baseline: int | None = None)
     pick = int(np.flatnonzero(scores <= scores[best] + se)[0])
     if rule == "paired" and baseline is not None and pick != baseline:
         base, mine = residuals[baseline] ** 2, residuals[pick] ** 2
-        if len(base) < 2 or np.any((base == 0) & (mine > 0)):
-            return baseline  # one origin, or an error where persistence was exact
+        if len(base) < PAIRED_MIN_ORIGINS or np.any((base == 0) & (mine > 0)):
+            return baseline  # too few origins, or an error where persistence was exact
         gain = 1.0 - np.divide(mine, base, out=np.ones_like(mine), where=base > 0)
         spread = float(np.std(gain, ddof=1) / np.sqrt(len(gain)))
         if not gain.mean() > PAIRED_MARGIN * spread:
@@ -271,7 +279,8 @@ class FeatureForecaster(BaseEstimator):
         smallest. "paired": the "one_se" choice if its relative gains over
         persistence at the scoring origins, ``1 - e^2 / p^2``, have a mean
         above ``PAIRED_MARGIN`` (2) standard errors, persistence otherwise
-        (the "one_se" choice when ``naive`` is False).
+        and always with fewer than ``PAIRED_MIN_ORIGINS`` (3) origins (the
+        "one_se" choice when ``naive`` is False).
     damped : bool, default=True
         Offer the damped-trend candidate (with ``naive``).
     dampings : sequence of float, default=DAMPINGS
@@ -412,10 +421,26 @@ class FeatureForecaster(BaseEstimator):
         grid = _damped_grid(dampings, trend_weights) if self.naive and self.damped else None
         use_level = np.zeros(n_features, dtype=bool)
         rmse = np.zeros(n_features)
+        # Forward origins: the last `window` of samples 3 ... n - 1 (n = n_epochs - lags - 1).
+        origins = min(n_epochs - self.lags - 4, self.window)
+        # Too short a history for the paired rule to see a consistent gain: persistence,
+        # without fitting what could not be chosen (and not the leave-one-out fallback,
+        # which looks both ways in time).
+        persistence_only = (
+            self.naive
+            and self.selection == "paired"
+            and self.score == "forward"
+            and origins < PAIRED_MIN_ORIGINS
+        )
         for j in range(n_features):
             # sample t: inputs at epoch t, target the change to epoch t + 1
             target = np.diff(values[:, j])[self.lags :]
             n = len(target)
+            if persistence_only:
+                self.models_.append(None)
+                self.chosen_.append("persistence")
+                rmse[j] = np.sqrt(np.mean(target**2))
+                continue
             # (name, model, level input, leave-one-out residuals), simplest first
             candidates: list[tuple[str, LSSVMRegressorCV | None, bool, FloatArray]] = []
             if self.naive:

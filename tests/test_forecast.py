@@ -99,10 +99,31 @@ def test_a_drop_that_has_ended_is_not_carried_on():
 def test_forward_score_needs_two_origins_and_falls_back_to_loo():
     rng = np.random.default_rng(2)
     history = np.cumsum(rng.normal(size=(7, 3)), axis=0)  # lags + 5 epochs: one origin
-    forward = FeatureForecaster().fit(history)
-    loo = FeatureForecaster(score="loo").fit(history)
+    forward = FeatureForecaster(selection="one_se").fit(history)
+    loo = FeatureForecaster(score="loo", selection="one_se").fit(history)
     assert forward.chosen_ == loo.chosen_
     np.testing.assert_array_equal(forward.rmse_, loo.rmse_)
+
+
+def test_paired_rule_keeps_persistence_below_three_origins():
+    """An exact trend is continued from lags + 7 epochs (three origins), not before."""
+    t = np.arange(12.0)
+    trend = np.column_stack([3.0 + 2.0 * t, 21.8 - 0.25 * t**1.5])
+    for n_epochs in (6, 7, 8):
+        model = FeatureForecaster().fit(trend[:n_epochs])
+        assert model.chosen_ == ["persistence", "persistence"]
+        assert all(m is None for m in model.models_)
+        # its interval is the scale of the changes it could not explain
+        changes = np.diff(trend[:n_epochs], axis=0)[2:]
+        np.testing.assert_allclose(model.rmse_, np.sqrt(np.mean(changes**2, axis=0)))
+        np.testing.assert_array_equal(
+            model.predict(3), np.repeat(trend[n_epochs - 1 : n_epochs], 3, 0)
+        )
+    model = FeatureForecaster().fit(trend[:9])
+    assert model.chosen_[0] == "drift"
+    np.testing.assert_allclose(model.predict(2)[:, 0], 3.0 + 2.0 * np.array([9.0, 10.0]))
+    # the one-SE rule has no such floor: it keeps the exact drift from 8 epochs
+    assert FeatureForecaster(selection="one_se").fit(trend[:8]).chosen_[0] == "drift"
 
 
 def test_naive_candidates_can_be_switched_off():
@@ -311,6 +332,9 @@ def test_paired_rule_keeps_persistence_unless_the_gain_is_consistent():
     # relative gains: a slowing trend's large early errors do not decide alone
     shrinking = np.array([8.0, 4.0, 2.0, 1.0])
     assert _select([shrinking, 0.1 * shrinking], "paired", baseline=0) == 1
+    # two origins: the gains' spread has one degree of freedom, so nothing is shown
+    assert _select([persistence[:2], steady[:2]], "paired", baseline=0) == 0
+    assert _select([persistence[:3], steady[:3]], "paired", baseline=0) == 1
     # an error where persistence was exact vetoes the change
     assert _select([np.array([1.0, 0.0]), np.array([0.1, 1e-3])], "paired", baseline=0) == 0
     # without a baseline (no persistence among the candidates) it is the one-SE rule

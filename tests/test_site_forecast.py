@@ -246,10 +246,11 @@ def test_a_long_history_is_forecast_from_its_recent_epochs_alone():
 
 
 def test_forecast_series_gives_the_band_of_one_feature():
-    drops = [0.001 + 0.005 * t for t in range(8)]
+    # nine epochs: the fewest from which the forecaster continues a trend (three origins)
+    drops = [0.001 + 0.005 * t for t in range(9)]
     f = forecast_history(_reference(), _history(drops), [H1DropRule()], level_now=Level.WARNING)
     times, value, low, high = forecast_series(f)
-    assert times == [(7 + h) * DAY_NS for h in range(1, 6)]  # a day an epoch after epoch 7
+    assert times == [(8 + h) * DAY_NS for h in range(1, 6)]  # a day an epoch after epoch 8
     assert all(lo <= v <= hi for v, lo, hi in zip(value, low, high, strict=True))
     _, drop, _, _ = forecast_series(f, "drop")
     assert drop == pytest.approx([drops[-1] + 0.005 * h for h in range(1, 6)], abs=1e-9)
