@@ -263,6 +263,48 @@ def _first(levels: object, at_least: int, start: int) -> int | None:
     return None if hits.size == 0 else int(hits[0]) + start + 1
 
 
+def late_reasons(ev: object, late: list[str], by_source: dict) -> list[str]:
+    """Why the movement key stayed quiet where the displacement alarm went off, per sequence.
+
+    The displacement alarm's threshold is the largest value its statistic takes on the
+    held-out quiet epochs themselves (their false-alarm rate is 0); the movement key's
+    limit comes from the noise model alone. So the sentence gives the movement key's
+    largest-block z at that epoch, its limit, and how often noise alone would exceed
+    that z: the false-alarm rate an a-priori limit low enough to catch it would have.
+    """
+    from scipy import special
+
+    from gprwarn.movement import REGION_BLOCKS
+
+    s = ev.scores  # type: ignore[attr-defined]
+    threshold = s["displacement"].thresholds.get("warning_sigmas", math.nan)
+    index = {Path(src).stem: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
+    out = []
+    for name in late:
+        i = index[name]
+        seq = by_source[ev.sequences[i]]  # type: ignore[attr-defined]
+        t = _first(ev.levels["displacement"][i], 1, seq.reference_index)  # type: ignore[attr-defined]
+        if t is None:
+            continue
+        moved = seq.observations[t].movement
+        z, limit = moved.get("move_max_z", math.nan), moved.get("move_max_z_limit", math.nan)
+        if not (math.isfinite(z) and math.isfinite(limit)):
+            continue
+        dims = seq.region_positions.shape[2]
+        k = int(moved.get("move_blocks", REGION_BLOCKS))
+        per_block = float(special.gammaincc(dims / 2.0, z * z / 2.0))
+        once_in = 1.0 / -math.expm1(k * math.log1p(-per_block))
+        out.append(
+            f"{name}, epoch {t}: the displacement alarm's statistic passed its threshold "
+            f"({threshold:.2f}, the largest value of the quiet epochs here); the movement "
+            f"key's largest block was {z:.2f} sigma after registration, under its limit "
+            f"{limit:.2f} (noise alone exceeds it once in 15,000 epochs). A limit low "
+            f"enough to catch it is one that noise alone exceeds once in {once_in:,.0f} "
+            "epochs of a site."
+        )
+    return out
+
+
 def two_key_text(ev: object, sequences: list) -> list[str]:
     """The two-key warning against the displacement alarm, target by target, in sentences."""
     import numpy as np
@@ -294,6 +336,7 @@ def two_key_text(ev: object, sequences: list) -> list[str]:
         f"**{'met' if never_later else 'not met'}**"
         f"; earlier on a quarter: **{'met' if earlier >= n / 4 else 'not met'}**.",
     ]
+    lines += [f"  {why}" for why in late_reasons(ev, late_names, by_source)]
     crown_ok, crown_total = 0, 0
     for src in ev.collapsing:  # type: ignore[attr-defined]
         seq = by_source[src]
@@ -345,12 +388,19 @@ def forecast_text(test: dict, train: dict | None) -> list[str]:
         "convergence, refused within noise or without acceleration), `combination` (the "
         "earlier of the two where both give a number, else the one that does) and "
         "`naive` (every feature carried on by its last change, "
-        "judged by the same rules). A forecast without a number within the horizon "
+        "judged by the same rules); and `next_survey`, a baseline no site is given: red "
+        "at the next survey, whatever the history, to show what these errors reward "
+        "where red mostly follows amber within a survey or two. A forecast without a "
+        "number within the horizon "
         f"counts as red {FORECAST_STEPS + 1} epochs ahead (its error is at least that), "
         "safe only when red came later. Warned: the sequences in which the method put a "
         "number on red at an epoch before red came, of those with a first CRITICAL. "
-        "The LS-SVM needs 6 epochs of history and red mostly comes within a few epochs "
-        "of amber, early in a sequence: it rarely has the epochs to answer; inverse "
+        "Red forecast for rock left standing: the same forecasts at every WARNING epoch "
+        "of the sequences that did not collapse, those that put a number on red. "
+        "The LS-SVM needs 6 epochs of history and 9 to continue a trend (below that it "
+        "keeps the features as they are, docs/LSSVM.md), and red mostly comes within a "
+        "few epochs of amber, early in a sequence: it rarely has the epochs to answer; "
+        "inverse "
         "velocity rarely sees 3 accelerating velocities beyond their noise before red.",
         "",
         "Held-out campaign:",
@@ -394,6 +444,19 @@ def forecast_text(test: dict, train: dict | None) -> list[str]:
         "",
         *(f"- {name}: {'met' if ok else '**not met**'} ({value})" for name, ok, value in checks),
     ]
+    base = test["next_survey"]
+    best = min((m for m in test if m != "next_survey"), key=lambda m: test[m].mae)
+    if base.mae < test[best].mae:
+        lines += [
+            "",
+            f"The next-survey baseline's MAE ({base.mae:.2f}, {100 * base.safe:.0f} % safe) "
+            f"is below every method's (the best, `{best}`, {test[best].mae:.2f}): red follows "
+            "amber so closely on these sequences that saying 'red at the next survey' at "
+            "every WARNING scores best on these errors, at the price of a red forecast at "
+            f"every WARNING epoch of rock left standing ({base.false_red} of "
+            f"{base.standing}). It is not shipped: a forecast that says the same whatever "
+            "the site does tells an engineer nothing the level does not.",
+        ]
     return lines
 
 

@@ -200,6 +200,9 @@ def test_forecast_scores_by_hand(monkeypatch):
     monkeypatch.setattr(site_forecast, "forecast_history", fake)
     scores = ev.forecast_scores(None, [falling, quiet], [levels, np.zeros(10, dtype=int)])
     assert made_at == [3, 4, 5]  # the collapsing sequence only, from amber to before red
+    assert all(s.standing == 0 and s.false_red == 0 for s in scores.values())
+    # the next-survey baseline: red at t + 1, against 6
+    assert scores["next_survey"].errors == [2, 1, 0] and scores["next_survey"].safe == 1.0
     # red at 6; t = 3, 4, 5
     ls, iv, none = scores["lssvm"], scores["inverse_velocity"], scores["naive"]
     assert ls.errors == [3, 0, 0] and ls.answered == 2 and ls.safe == pytest.approx(2 / 3)
@@ -212,6 +215,23 @@ def test_forecast_scores_by_hand(monkeypatch):
     assert both.errors == [2, 1, 0] and both.safe == 1.0 and both.mae == pytest.approx(1.0)
     assert "| combination | 3 (3) | 1.00 |" in ev.forecast_table(scores)
 
+    # A standing site at WARNING on epochs 3, 4 and 7 (OK between): a forecast at each; a
+    # number within the horizon is a red forecast for rock that stayed up.
+    made_at.clear()
+    standing = np.array([0, 0, 0, 1, 1, 0, 0, 1, 0, 0])
+    scores = ev.forecast_scores(None, [falling, quiet], [levels, standing])
+    assert made_at == [3, 4, 5, 3, 4, 7]
+    assert {m: (s.standing, s.false_red) for m, s in scores.items()} == {
+        "lssvm": (3, 1),  # None at t = 3, 2 at t = 4, -1 at t = 7 (beyond: not ahead)
+        "inverse_velocity": (3, 2),  # 1 at t = 3, 4; 9 at t = 7: beyond the horizon
+        "naive": (3, 0),
+        "combination": (3, 2),
+        "next_survey": (3, 3),
+    }
+    assert "| next_survey | 3 (3) | 1.00 | 1.00 | 100.0 % | 1 of 1 | 3 of 3 |" in (
+        ev.forecast_table(scores)
+    )
+
 
 def test_a_forecast_of_too_few_epochs_counts_as_no_number(monkeypatch):
     import gprwarn.site.forecast as site_forecast
@@ -220,7 +240,9 @@ def test_a_forecast_of_too_few_epochs_counts_as_no_number(monkeypatch):
     levels = np.array([0, 0, 1, 1, 2, 2, 2, 2, 2, 2])  # amber from 2, red at 4
     monkeypatch.setattr(site_forecast, "forecast_history", lambda *a, **k: {"methods": {}})
     scores = ev.forecast_scores(None, [falling], [levels], steps=5)
-    for s in scores.values():  # red taken as 6 ahead: 8 and 9 against 4
+    for m, s in scores.items():  # red taken as 6 ahead: 8 and 9 against 4
+        if m == "next_survey":  # the baseline needs no history
+            continue
         assert s.errors == [4, 5] and s.answered == 0 and s.safe == 0.0 and s.warned == 0
 
 

@@ -554,8 +554,9 @@ def plot_lead_specificity(ev: Evaluation, path: str) -> None:
 
 # ---------------------------------------------------------------- forecasts of red
 
-#: The forecast methods scored (:mod:`gprwarn.site.forecast`), the shipped one first.
-FORECAST_METHODS = ("combination", "lssvm", "inverse_velocity", "naive")
+#: The forecast methods scored (:mod:`gprwarn.site.forecast`), the shipped one first, and
+#: ``next_survey``, a baseline no site is given: red at the next survey, whatever the history.
+FORECAST_METHODS = ("combination", "lssvm", "inverse_velocity", "naive", "next_survey")
 #: The methods a forecast carries (``combination``, the earlier of the first two, is not).
 METHODS_FORECAST = ("lssvm", "inverse_velocity", "naive")
 #: The name of the shipped answer (``critical_in``) among them.
@@ -571,7 +572,9 @@ class ForecastScore:
     ``two_key``), from the history up to that epoch alone. A forecast with no
     number within the horizon counts as red one epoch beyond it (the least
     it can have meant): its error is at least that, and it is safe only when
-    red did come later than the horizon.
+    red did come later than the horizon. The same forecasts are made at the
+    WARNING epochs of the sequences that did not collapse: a number there is a
+    red forecast for rock that stayed standing.
 
     Attributes
     ----------
@@ -590,6 +593,10 @@ class ForecastScore:
         before red, of ``sequences``.
     sequences
         Collapsing sequences with a first CRITICAL (after the reference).
+    standing
+        Forecasts made at the WARNING epochs of sequences that did not collapse.
+    false_red
+        Of them, those with a number within the horizon.
     """
 
     method: str
@@ -601,6 +608,8 @@ class ForecastScore:
     warned: int
     sequences: int
     errors: list[int] = field(default_factory=list)
+    standing: int = 0
+    false_red: int = 0
 
 
 def forecast_scores(
@@ -626,7 +635,27 @@ def forecast_scores(
     # per method: (error in epochs, safe, answered) of every forecast
     scored: dict[str, list[tuple[int, bool, bool]]] = {m: [] for m in FORECAST_METHODS}
     warned = dict.fromkeys(FORECAST_METHODS, 0)
-    n_sequences = 0
+    false_red = dict.fromkeys(FORECAST_METHODS, 0)
+    n_sequences = n_standing = 0
+
+    def numbers_at(seq: SiteSequence, lv: npt.NDArray[np.int64], t: int) -> dict[str, int | None]:
+        f = forecast_history(
+            seq.reference,
+            seq.observations[: t + 1],
+            rules,
+            level_now=Level(int(lv[t])),
+            steps=steps,
+        )
+        said = f["methods"]  # empty with too few epochs: no number from any method
+        numbers = {
+            m: _within(said[m]["critical_in"] if m in said else None, steps)
+            for m in METHODS_FORECAST
+        }
+        both = [n for m in ("lssvm", "inverse_velocity") if (n := numbers[m]) is not None]
+        numbers["combination"] = min(both, default=None)
+        numbers["next_survey"] = 1
+        return numbers
+
     for seq, lv in zip(sequences, levels, strict=True):
         collapse = labels.collapse_from_truth(
             seq.truth,
@@ -634,9 +663,13 @@ def forecast_scores(
             reference=seq.reference_index,
             source=seq.source,
         )
-        if collapse is None:
-            continue
         after = np.arange(len(lv)) > seq.reference_index
+        if collapse is None:
+            for amber in np.flatnonzero(after & (lv == 1)).tolist():
+                n_standing += 1
+                for m, n in numbers_at(seq, lv, amber).items():
+                    false_red[m] += n is not None
+            continue
         red = np.flatnonzero(after & (lv >= 2))
         if red.size == 0:
             continue
@@ -645,20 +678,7 @@ def forecast_scores(
         first_amber = int(np.flatnonzero(after & (lv >= 1))[0])
         seen = dict.fromkeys(FORECAST_METHODS, False)
         for t in range(first_amber, actual):
-            f = forecast_history(
-                seq.reference,
-                seq.observations[: t + 1],
-                rules,
-                level_now=Level(int(lv[t])),
-                steps=steps,
-            )
-            said = f["methods"]  # empty with too few epochs: no number from any method
-            numbers = {
-                m: _within(said[m]["critical_in"] if m in said else None, steps)
-                for m in METHODS_FORECAST
-            }
-            both = [n for m in ("lssvm", "inverse_velocity") if (n := numbers[m]) is not None]
-            numbers["combination"] = min(both, default=None)
+            numbers = numbers_at(seq, lv, t)
             for m in FORECAST_METHODS:
                 n = numbers[m]
                 predicted = t + (steps + 1 if n is None else int(n))
@@ -680,12 +700,14 @@ def forecast_scores(
             warned=warned[m],
             sequences=n_sequences,
             errors=errors,
+            standing=n_standing,
+            false_red=false_red[m],
         )
     return out
 
 
 def _within(n: int | None, steps: int) -> int | None:
-    return n if n is not None and n <= steps else None
+    return n if n is not None and 0 <= n <= steps else None
 
 
 def forecast_table(scores: dict[str, ForecastScore]) -> str:
@@ -697,6 +719,7 @@ def forecast_table(scores: dict[str, ForecastScore]) -> str:
         "MAE of those with a number",
         "safe (red no later than it came)",
         "sequences warned of red before it came",
+        "red forecast for rock left standing",
     )
     rows = [
         (
@@ -706,6 +729,7 @@ def forecast_table(scores: dict[str, ForecastScore]) -> str:
             _num(s.mae_answered),
             _pct(s.safe),
             f"{s.warned} of {s.sequences}",
+            f"{s.false_red} of {s.standing}",
         )
         for m, s in scores.items()
     ]
