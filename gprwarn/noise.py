@@ -113,6 +113,11 @@ def hole_death(cloud: npt.NDArray[np.float64]) -> tuple[float, float]:
     return float(f["h1_longest_birth"] + length), float(f["h1_count"])
 
 
+def _canonical(points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The points sorted by their coordinates, first to last."""
+    return points[np.lexsort(points.T[::-1])]
+
+
 def estimate_untracked_band(
     positions: npt.NDArray[np.float64],
     region_of: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
@@ -141,7 +146,9 @@ def estimate_untracked_band(
     sigma
         The reference's position uncertainty (m).
     """
-    detected = positions[np.isfinite(positions).all(axis=1)]
+    # In a canonical order, so the draws, and the band, depend on the blocks, not on the
+    # slots an untracked file happened to deal them into.
+    detected = _canonical(positions[np.isfinite(positions).all(axis=1)])
     death, _ = hole_death(region_of(detected))
     rng = np.random.default_rng(seed)
     drops = np.empty(samples)

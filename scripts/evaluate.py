@@ -604,17 +604,24 @@ def untracked_section(
         "",
         *untracked_text(tracked, scores, seconds),
         "",
-        "Looked at after the first run of this section, whose untracked model allowed "
-        "the tracked model's 1 % false alarms on its training epochs and gave every "
-        "untracked figure above as it stands; the 0 % of the shipped one was chosen "
-        "after it and alarms the same epoch. That epoch (`quiet0010`, epoch 6, CRITICAL "
-        "from the model) is a "
-        "hole grown 3.1 % beyond a band of +-0.33 %, with 4 of its 42 ring blocks "
-        "undetected, the signature of lost ring blocks (docs/TOPOLOGY.md). A gate opening "
-        "on the shrinking edge only, tried on the strength of that, left no quiet epoch "
-        "alarmed but gave CRITICAL to 85.4 % of the collapse-imminent epochs: collapsing "
-        "rings grow the death too. It was not kept, and the figures above are not blind "
-        "to those looks.",
+        "Not blind to what was looked at. The previous version of this page gave the "
+        "untracked sites 1 of 696 quiet epochs alarmed (`quiet0010`, epoch 6: a hole "
+        "grown 3.1 % beyond a band of +-0.33 %, with 4 of its 42 ring blocks undetected) "
+        "and 91.1 % of the collapse-imminent epochs CRITICAL, with a model file that this "
+        "script did not rebuild from a clean machine: its training copies had been made "
+        "by an earlier state of the code and kept in `build/`. Rebuilt from freshly made "
+        "copies, the same code gave 0 of 696 and 91.1 %. The band of an untracked site "
+        "then depended on the order in which its reference file dealt the blocks into "
+        "slots (the noise draws followed the slots); it now follows the blocks "
+        "(`gprwarn.noise.estimate_untracked_band`), and the model rebuilt with it gives "
+        "the figures above. A wider band for epochs that lost ring blocks (the hole's "
+        "lower edge widened by the spread that losing as many blocks at random gives) was "
+        "tried as well: on the training campaign it removed no false alarm and cost 1.2 "
+        "points of detection (95.6 % to 94.4 %, in-sample), so it was not kept; held out "
+        "it had given 87.0 %. Earlier, a gate opening on the shrinking edge only had left "
+        "no quiet epoch alarmed and given CRITICAL to 85.4 % (collapsing rings grow the "
+        "death too). So the figures move by about a point and one quiet epoch with the "
+        "band's random draws: the detection target is met at its margin.",
     ]
 
 

@@ -138,6 +138,23 @@ def test_an_epochs_features_do_not_depend_on_its_slots(seed):
         assert np.array_equal(a.region_positions, b.region_positions, equal_nan=True)
 
 
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_a_sites_noise_band_does_not_depend_on_the_reference_slots(seed):
+    """The band's noise draws follow the blocks, not the order a file dealt them into."""
+    from gprwarn.site.records import new_site
+
+    rng = np.random.default_rng(seed)
+    survey = site_survey(convergence=(0.0,), seed=seed % 97, missing=0.05)
+    survey = Survey(**{**survey.__dict__, "block_tracking": "none"})
+    permuted = Survey(
+        **{**survey.__dict__, "positions": survey.positions[:, rng.permutation(survey.n_blocks)]}
+    )
+    a = new_site(survey, WarningSettings(noise_samples=8)).reference
+    b = new_site(permuted, WarningSettings(noise_samples=8)).reference
+    assert a["band"] == b["band"]
+
+
 def test_the_region_is_the_blocks_nearest_the_opening_in_each_epoch(tmp_path):
     """Against a brute-force choice from the file's own positions: the nearest blocks among
     those within the match radius of a reference block or inside the opening."""
