@@ -33,6 +33,8 @@ from gprwarn.survey import Opening, Survey, site_id_problem
 #: The columns a picks file may have, by the name of the survey variable each fills.
 FIELDS = ("time", "block_id", "x", "y", "z", "sigma", "event")
 REQUIRED_FIELDS = ("time", "block_id", "x", "y")
+#: The columns untracked picks need: a block has no identity from survey to survey.
+UNTRACKED_REQUIRED_FIELDS = ("time", "x", "y")
 
 #: Metres in one length unit, as exact decimals (1 ft = 0.3048 m by definition).
 LENGTH_UNITS: dict[str, Decimal] = {
@@ -185,7 +187,7 @@ class _Row:
     file: str
     line: int
     time_ns: int
-    block_id: int
+    block_id: int | None  # None: untracked picks
     coords: tuple[float, ...]
     sigma: float | None
     event: int | None
@@ -200,6 +202,7 @@ def read_picks(
     columns: Mapping[str, str] | None = None,
     position_sigma: float | None = None,
     opening: Opening | None = None,
+    untracked: bool = False,
 ) -> Survey:
     """The survey that block picks in CSV files give, one site.
 
@@ -221,6 +224,12 @@ def read_picks(
         the header has them.
     position_sigma, opening
         The file-wide uncertainty and the opening's geometry, in metres.
+    untracked
+        The picks give no block identities (each survey's picks made afresh):
+        no ``block_id`` column is needed, and one that is there is not read;
+        each epoch's rows are dealt into slots in the order they come (the
+        files in the order given), and the survey says ``block_tracking =
+        "none"`` (docs/SURVEY_FORMAT.md).
 
     Raises
     ------
@@ -242,9 +251,10 @@ def read_picks(
     problems: list[PickProblem] = []
     rows: list[_Row] = []
     first_dims: tuple[str, bool] | None = None
+    required = UNTRACKED_REQUIRED_FIELDS if untracked else REQUIRED_FIELDS
     for path in paths:
         found, has_z = _read_file(
-            str(path), names, set(columns or ()), LENGTH_UNITS[units], clock, problems
+            str(path), names, set(columns or ()), LENGTH_UNITS[units], clock, problems, required
         )
         rows.extend(found)
         if has_z is None:
@@ -259,8 +269,15 @@ def read_picks(
         problems.append(PickProblem(str(paths[0]), 1, "(file)", "no picks (no data rows)"))
     if problems:
         raise PicksError(problems)
-    arrays = _assemble(rows, names, problems)
+    arrays = (
+        _assemble_untracked(rows, names, problems)
+        if untracked
+        else _assemble(rows, names, problems)
+    )
     if problems:
+        # in the order of the files and their lines, whichever check found each
+        order = {str(p): k for k, p in enumerate(paths)}
+        problems.sort(key=lambda p: (order.get(p.file, len(order)), p.line))
         raise PicksError(problems)
     return Survey(
         site_id=site_id.strip(),
@@ -272,6 +289,7 @@ def read_picks(
         events=arrays.events,
         opening=opening,
         attrs={"source": "GPR block picks (CSV): " + ", ".join(Path(p).name for p in paths)},
+        block_tracking="none" if untracked else "tracked",
     )
 
 
@@ -282,6 +300,7 @@ def _read_file(
     metres_per_unit: Decimal,
     clock: TimeUnits | None,
     problems: list[PickProblem],
+    required: tuple[str, ...] = ("time", "block_id", "x", "y"),
 ) -> tuple[list[_Row], bool | None]:
     """The rows of one file and whether it has z (None: no header read).
 
@@ -297,7 +316,9 @@ def _read_file(
         try:
             reader = csv.reader(handle, strict=True)
             header = [cell.strip() for cell in next(reader, [])]
-            index = _header_index(name, header, names, asked, problems)
+            index = _header_index(name, header, names, asked, problems, required)
+            if index is not None and "block_id" not in required:
+                index.pop("block_id", None)  # untracked: a slot of its epoch, not an identity
             if index is None:
                 return [], None
             rows = []
@@ -325,6 +346,7 @@ def _header_index(
     names: Mapping[str, str],
     asked: set[str],
     problems: list[PickProblem],
+    required: tuple[str, ...] = ("time", "block_id", "x", "y"),
 ) -> dict[str, int] | None:
     """Field -> column index; None (and a problem each) when a column is missing or twice."""
     before = len(problems)
@@ -336,9 +358,12 @@ def _header_index(
             problems.append(PickProblem(name, 1, column, "column appears more than once"))
         elif count == 1:
             index[field] = header.index(column)
-        elif field in REQUIRED_FIELDS or field in asked:
+        elif field in required or field in asked:
+            hint = " (picks without block identities: --untracked)" if field == "block_id" else ""
             problems.append(
-                PickProblem(name, 1, column, f"required column is missing (header: {header})")
+                PickProblem(
+                    name, 1, column, f"required column is missing (header: {header}){hint}"
+                )
             )
     return index if len(problems) == before else None
 
@@ -414,7 +439,7 @@ def _parse_row(
             bad("sigma", str(exc))
     if len(problems) != before:
         return None
-    assert time_ns is not None and block_id is not None
+    assert time_ns is not None and (block_id is not None or "block_id" not in index)
     return _Row(name, line, time_ns, block_id, tuple(coords), sigma, event)
 
 
@@ -430,15 +455,13 @@ class _Arrays:
 def _assemble(rows: list[_Row], names: Mapping[str, str], problems: list[PickProblem]) -> _Arrays:
     """The (epochs, blocks) arrays of the rows; a block without a row in an epoch is NaN."""
     times = sorted({r.time_ns for r in rows})
-    ids = sorted({r.block_id for r in rows})
+    ids = sorted({r.block_id for r in rows if r.block_id is not None})  # all, when tracked
     epoch_of = {t: i for i, t in enumerate(times)}
     block_of = {b: i for i, b in enumerate(ids)}
     positions = np.full((len(times), len(ids), len(rows[0].coords)), np.nan)
     with_sigma = any(r.sigma is not None for r in rows)
     sigma = np.full((len(times), len(ids)), np.nan) if with_sigma else None
-    seen: dict[tuple[int, int], _Row] = {}
-    event_of: dict[int, _Row] = {}
-    with_event = [r.event is not None for r in rows]
+    seen: dict[tuple[int, int | None], _Row] = {}
     for row in rows:
         key = (row.time_ns, row.block_id)
         first = seen.setdefault(key, row)
@@ -453,34 +476,12 @@ def _assemble(rows: list[_Row], names: Mapping[str, str], problems: list[PickPro
                 )
             )
             continue
+        assert row.block_id is not None  # tracked picks: every row has one
         e, b = epoch_of[row.time_ns], block_of[row.block_id]
         positions[e, b] = row.coords
         if sigma is not None and row.sigma is not None:
             sigma[e, b] = row.sigma
-        if any(with_event):
-            same = event_of.setdefault(row.time_ns, row)
-            if row.event is None:
-                problems.append(
-                    PickProblem(
-                        row.file,
-                        row.line,
-                        names["event"],
-                        "is empty: give every row its epoch's event, or no row one",
-                    )
-                )
-            elif same.event is not None and same.event != row.event:
-                problems.append(
-                    PickProblem(
-                        row.file,
-                        row.line,
-                        names["event"],
-                        f"{row.event} differs from the event {same.event} given to the same "
-                        f"epoch at {same.file}:{same.line}",
-                    )
-                )
-    events = None
-    if any(with_event) and not problems:
-        events = np.array([event_of[t].event for t in times], dtype=np.int64)
+    events = _epoch_events(rows, times, names, problems)
     return _Arrays(
         times=np.array(times, dtype=np.int64).astype("datetime64[ns]"),
         block_ids=np.array(ids, dtype=np.int64),
@@ -488,6 +489,72 @@ def _assemble(rows: list[_Row], names: Mapping[str, str], problems: list[PickPro
         sigma=sigma,
         events=events,
     )
+
+
+def _assemble_untracked(
+    rows: list[_Row], names: Mapping[str, str], problems: list[PickProblem]
+) -> _Arrays:
+    """The arrays of untracked picks: each epoch's rows in slots ``0, 1, ...`` as they come.
+
+    As many slots as the fullest epoch has rows; the slot ids mean nothing from
+    one epoch to the next. The events follow :func:`_assemble`'s rules.
+    """
+    times = sorted({r.time_ns for r in rows})
+    epoch_of = {t: i for i, t in enumerate(times)}
+    per_epoch: list[list[_Row]] = [[] for _ in times]
+    for row in rows:
+        per_epoch[epoch_of[row.time_ns]].append(row)
+    slots = max(len(epoch) for epoch in per_epoch)
+    positions = np.full((len(times), slots, len(rows[0].coords)), np.nan)
+    with_sigma = any(r.sigma is not None for r in rows)
+    sigma = np.full((len(times), slots), np.nan) if with_sigma else None
+    for e, epoch in enumerate(per_epoch):
+        for b, row in enumerate(epoch):
+            positions[e, b] = row.coords
+            if sigma is not None and row.sigma is not None:
+                sigma[e, b] = row.sigma
+    events = _epoch_events(rows, times, names, problems)
+    return _Arrays(
+        times=np.array(times, dtype=np.int64).astype("datetime64[ns]"),
+        block_ids=np.arange(slots, dtype=np.int64),
+        positions=positions,
+        sigma=sigma,
+        events=events,
+    )
+
+
+def _epoch_events(
+    rows: list[_Row], times: list[int], names: Mapping[str, str], problems: list[PickProblem]
+) -> npt.NDArray[np.int64] | None:
+    """Each epoch's event: on every row or none, the same on the rows of one epoch."""
+    if not any(r.event is not None for r in rows):
+        return None
+    event_of: dict[int, _Row] = {}
+    before = len(problems)
+    for row in rows:
+        same = event_of.setdefault(row.time_ns, row)
+        if row.event is None:
+            problems.append(
+                PickProblem(
+                    row.file,
+                    row.line,
+                    names["event"],
+                    "is empty: give every row its epoch's event, or no row one",
+                )
+            )
+        elif same.event is not None and same.event != row.event:
+            problems.append(
+                PickProblem(
+                    row.file,
+                    row.line,
+                    names["event"],
+                    f"{row.event} differs from the event {same.event} given to the same "
+                    f"epoch at {same.file}:{same.line}",
+                )
+            )
+    if len(problems) != before:
+        return None
+    return np.array([event_of[t].event for t in times], dtype=np.int64)
 
 
 def picks_rows(survey: Survey) -> Iterable[list[str]]:
@@ -498,7 +565,10 @@ def picks_rows(survey: Survey) -> Iterable[list[str]]:
     ``position_sigma``, the opening, ground truth and attributes (given to
     :func:`read_picks` as options instead).
     """
-    fields = ["time", "block_id", *"xyz"[: survey.dims]]
+    # An untracked survey's slots are no identities: its picks have no block_id column
+    # (read them back with read_picks(..., untracked=True)).
+    tracked = survey.block_tracking == "tracked"
+    fields = ["time", *(["block_id"] if tracked else []), *"xyz"[: survey.dims]]
     if survey.sigma is not None:
         fields.append("sigma")
     if survey.events is not None:
@@ -510,7 +580,7 @@ def picks_rows(survey: Survey) -> Iterable[list[str]]:
         when = format_instant(int(ns[e]))
         for b in np.nonzero(detected[e])[0]:
             # repr is the shortest text that reads back to the same float
-            row = [when, str(int(survey.block_ids[b]))]
+            row = [when, *([str(int(survey.block_ids[b]))] if tracked else [])]
             row += [repr(float(v)) for v in survey.positions[e, b]]
             if survey.sigma is not None:
                 value = survey.sigma[e, b]

@@ -384,6 +384,75 @@ def test_a_survey_file_through_csv_gives_the_same_epochs(tmp_path):
     assert [back.epoch_digest(i) for i in range(3)] == [survey.epoch_digest(i) for i in range(3)]
 
 
+# ---------------------------------------------------------------- untracked picks
+
+
+def test_untracked_picks_need_no_block_id_and_read_none_given(tmp_path):
+    rows = (
+        "time,block_id,x,y,event\n"
+        "2026-01-01T00:00Z,7,0,0,0\n"
+        "2026-01-01T00:00Z,7,5,5,0\n"  # the same label twice in one survey: two blocks
+        "2026-01-02T00:00Z,3,1,1,1\n"
+    )
+    survey = read_picks([_csv(tmp_path, rows)], site_id="s", untracked=True)
+    assert survey.block_tracking == "none"
+    np.testing.assert_array_equal(survey.block_ids, [0, 1])  # slots, as many as the fullest epoch
+    np.testing.assert_array_equal(survey.positions[0], [[0.0, 0.0], [5.0, 5.0]])
+    np.testing.assert_array_equal(survey.positions[1], [[1.0, 1.0], [np.nan, np.nan]])
+    np.testing.assert_array_equal(survey.events, [0, 1])
+    # without block identities no block_id column is needed, with them it is
+    bare = _csv(tmp_path, "time,x,y\n2026-01-01T00:00Z,0,0\n", "bare.csv")
+    assert read_picks([bare], site_id="s", untracked=True).n_blocks == 1
+    (problem,) = _problems([bare])
+    assert problem.startswith(f"{bare}:1: block_id: required column is missing")
+    assert problem.endswith("(picks without block identities: --untracked)")
+    # the other rules hold as for tracked picks
+    mixed = _csv(tmp_path, "time,x,y,event\n2026-01-01T00:00Z,0,0,0\n2026-01-01T00:00Z,1,1,1\n")
+    assert _problems([mixed], untracked=True) == [
+        f"{mixed}:3: event: 1 differs from the event 0 given to the same epoch at {mixed}:2"
+    ]
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_an_untracked_survey_through_csv_is_exact(tmp_path, seed):
+    """synth's untracked copy of a gappy site, out to picks and back: the same slots."""
+    from synth.untracked import without_identities
+
+    survey = without_identities(site_survey(convergence=[0.0, 0.2, 0.6], missing=0.1), seed)
+    path = write_picks(survey, tmp_path / "u.csv")
+    assert path.read_text().splitlines()[0] == "time,x,y,event"  # slots are no identities
+    back = read_picks(
+        [path],
+        site_id=survey.site_id,
+        position_sigma=survey.position_sigma,
+        opening=survey.opening,
+        untracked=True,
+    )
+    assert back.block_tracking == "none"
+    np.testing.assert_array_equal(back.positions, survey.positions)
+    np.testing.assert_array_equal(back.block_ids, survey.block_ids)
+    assert [back.epoch_digest(i) for i in range(3)] == [survey.epoch_digest(i) for i in range(3)]
+
+
+def test_convert_untracked_makes_an_untracked_site(tmp_path):
+    from synth.untracked import without_identities
+
+    survey = without_identities(site_survey(site_id="u-csv", convergence=[0.0, 0.0, 0.0]), 1)
+    write_picks(survey, tmp_path / "u.csv")
+    out = tmp_path / "u.nc"
+    args = ["convert", str(tmp_path / "u.csv"), "-o", str(out), "--site-id", "u-csv"]
+    refused = CliRunner().invoke(main, args)
+    assert refused.exit_code == 1 and "--untracked" in refused.output and not out.exists()
+    result = _run(*args, "--untracked", "--position-sigma", "0.02")
+    assert result.exit_code == 0, result.output
+    assert read_survey(out).block_tracking == "none"
+    assert _run("validate", str(out)).exit_code == 0
+    db = str(tmp_path / "db.sqlite")
+    assert _run("ingest", "--db", db, str(out)).exit_code == 0
+    (site,) = json.loads(_run("status", "--db", db, "--json").output)
+    assert site["block_tracking"] == "none"
+
+
 # ---------------------------------------------------------------- validate and ingest
 
 

@@ -76,6 +76,13 @@ def _column(ctx: click.Context, param: click.Parameter, values: tuple[str, ...])
     metavar="W H",
     help="The opening's width and height (in --units); with --tunnel-center.",
 )
+@click.option(
+    "--untracked",
+    is_flag=True,
+    help="The picks give no block identities (each survey picked afresh): no block_id "
+    "column is needed (one there is not read), each epoch's rows are its blocks, and "
+    'the survey says block_tracking = "none".',
+)
 def convert(
     picks: tuple[str, ...],
     output: str,
@@ -86,12 +93,15 @@ def convert(
     position_sigma: float | None,
     tunnel_center: tuple[float, float] | None,
     tunnel_size: tuple[float, float] | None,
+    untracked: bool,
 ) -> None:
     """Convert block picks in CSV files (PICKS...) to one survey file.
 
     Each row is one block detected in one epoch: columns time, block_id, x,
     y, and optionally z, sigma and event (docs/SURVEY_FORMAT.md, "Block picks
     in CSV"). A block without a row in an epoch is undetected there (NaN).
+    With --untracked the picks carry no block identities and need no
+    block_id.
     Every bad cell is printed as FILE:LINE: COLUMN: RULE and nothing is
     written. The survey is then ingested as any other: gprwarn ingest SURVEY.
     """
@@ -124,6 +134,7 @@ def convert(
                 if position_sigma is None
                 else to_metres(position_sigma, units),
                 opening=opening,
+                untracked=untracked,
             )
         except PicksError as exc:
             for problem in exc.problems:
