@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -162,6 +163,47 @@ def test_a_linear_drop_implies_the_level_the_drop_rule_gives_it():
     assert f["methods"]["inverse_velocity"]["critical_in"] is None  # no movement stored
     assert f["methods"]["combination"]["critical_in"] == 3  # LS-SVM alone
     assert (f["critical_in"], f["method"]) == (3, SHIPPED)
+
+
+def test_an_untracked_site_is_forecast_on_the_bars_death():
+    """The same linear drop on an untracked site, whose hole is the longest bar's death.
+
+    The birth moves about with the region's edge and the death is what the drop is
+    read on: the forecast carries the death on, each predicted epoch's drop is the
+    one the drop rule reads on it, and its level is that rule's. (Forecast on the
+    length scale, each predicted epoch had no death and was judged OK.)
+    """
+    death_ref, births = 16.0, [5.0, 6.2, 4.4, 5.9, 5.1, 6.6, 4.8, 5.5, 6.0, 5.2]
+    reference = dataclasses.replace(
+        _reference(), block_tracking="none", h1_longest_death=death_ref
+    )
+    drops = [0.001 + 0.005 * t for t in range(10)]
+    history = [
+        dataclasses.replace(
+            obs,
+            features={
+                "h1_longest_birth": b,
+                "h1_longest_length": death_ref * (1 - d) - b,
+                "h1_count": 1.0,
+            },
+        )
+        for obs, d, b in zip(_history(drops), drops, births, strict=True)
+    ]
+    f = forecast_history(reference, history, [H1DropRule()], level_now=Level.WARNING)
+    assert f["measure"] == "death"
+    expected = [
+        ("CRITICAL" if d > CRITICAL_DROP else "WARNING" if d > BAND_HIGH else "OK")
+        for d in (drops[-1] + 0.005 * h for h in range(1, DEFAULT_STEPS + 1))
+    ]
+    assert [s["level"] for s in f["steps"]] == expected
+    for h, step in enumerate(f["steps"], start=1):
+        drop = drops[-1] + 0.005 * h
+        assert step["drop"]["value"] == pytest.approx(drop, abs=1e-9)
+        assert step["features"]["h1_longest_length"]["value"] == pytest.approx(
+            death_ref * (1 - drop), abs=1e-9
+        )
+    assert f["methods"]["lssvm"]["critical_in"] == 3
+    assert f["methods"]["naive"]["critical_in"] == 3
 
 
 def test_a_quiet_site_is_not_critical_within_the_horizon():

@@ -17,6 +17,7 @@ JSON_KEYS: tuple[str, ...] = (
     "epochs",
     "level_now",
     "horizon",
+    "measure",
     "critical_in",
     "low",
     "high",
@@ -52,13 +53,15 @@ _METHOD_LABELS = {
 def forecast(site: str, db: str | None, steps: int | None, as_json: bool) -> None:
     """The forecast of SITE: its features a few epochs ahead and the epochs to CRITICAL.
 
-    Per future epoch: the predicted longest H1 bar (as a drop, against the
-    CRITICAL line), H1 count, their 90 % intervals and the level the site's
-    own rules give them. Then the expected epochs to CRITICAL with its range,
-    or "not within the horizon", saying which method gave it (LS-SVM on the
-    features, inverse velocity on the movement, or the earlier of the two) and
-    why. Exit status 0, or 1 when the site is not in the store or the store
-    cannot be read (one line).
+    Per future epoch, the LS-SVM's forecast: the predicted longest H1 bar (as
+    a drop, against the CRITICAL line; its death on an untracked site), H1
+    count, their 90 % intervals and the level the site's own rules give them.
+    Then the expected epochs to CRITICAL with its range, or "not within the
+    horizon", from the shipped method (today the naive last trend, the
+    smallest error on the training campaign: docs/EVALUATION.md) and why, and
+    each method's own answer (LS-SVM, inverse velocity on the movement, their
+    combination, naive). Exit status 0, or 1 when the site is not in the store
+    or the store cannot be read (one line).
     """
     from gprwarn.cli.errors import one_line_errors
 
@@ -129,9 +132,12 @@ def _text(out: dict[str, Any]) -> str:
         f"{out['level_now']}; forecast {out['horizon']} epochs ahead, {where}"
     ]
     if out["steps"]:
+        # An untracked site's hole is measured by the longest bar's death (docs/TOPOLOGY.md).
+        measure = "H1 death (m)" if out.get("measure") == "death" else "H1 longest (m)"
+        lines.append("the LS-SVM's forecast of the features, as the site's rules judge it:")
         lines.append(
             f"{'step':>4}  {'time':<20}  {'drop [90 %]':<25}  {'critical':>8}  "
-            f"{'H1 longest (m) [90 %]':<26}  {'H1 count [90 %]':<20}  level"
+            f"{measure + ' [90 %]':<26}  {'H1 count [90 %]':<20}  level"
         )
         for s in out["steps"]:
             f = s["features"]

@@ -36,7 +36,9 @@ The features are forecast as stored, except the longest H1 bar: an epoch
 that missed blocks is compared with the reference on the same blocks, so its
 raw length jumps with every missed block. It is forecast as the length on
 the reference's own blocks that gives the epoch's drop,
-``L_ref (1 - drop)``, and a predicted epoch is judged with the whole
+``L_ref (1 - drop)`` (on an untracked site, whose drop is read on the bar's
+death, as the death ``D_ref (1 - drop)``: :func:`reference_measure`), and a
+predicted epoch is judged with the whole
 reference (its uncertainty, missing blocks, same-blocks noise and movement
 are the last epoch's).
 
@@ -274,23 +276,43 @@ def _movement_series(
 # ---------------------------------------------------------------- the feature forecast
 
 
-def _drop_length(reference: Reference, obs: Observation) -> float:
-    """The length on the reference's own blocks that gives this epoch's drop."""
-    return reference.h1_longest_length * (1.0 - relative_drop(reference, obs))
+def reference_measure(reference: Reference) -> float:
+    """The reference's hole measure: its longest H1 bar (tracked), or that bar's death
+    (untracked: the measure an untracked site's drop is read on, docs/TOPOLOGY.md)."""
+    if reference.tracked or reference.h1_longest_death is None:
+        return reference.h1_longest_length
+    return reference.h1_longest_death
+
+
+def _drop_measure(reference: Reference, obs: Observation) -> float:
+    """The hole measure on the reference's own blocks that gives this epoch's drop."""
+    return reference_measure(reference) * (1.0 - relative_drop(reference, obs))
 
 
 def _feature_matrix(reference: Reference, history: Sequence[Observation]) -> FloatArray:
     rows = []
     for obs in history:
-        row = [_drop_length(reference, obs)]
+        row = [_drop_measure(reference, obs)]
         row += [float(obs.features.get(k, math.nan)) for k in FORECAST_FEATURES[1:]]
         rows.append(row)
     return np.array(rows, dtype=np.float64)
 
 
-def _future(last: Observation, values: FloatArray, time_ns: int) -> Observation:
-    """A predicted epoch as the rules see it: forecast features, the rest the last epoch's."""
+def _future(
+    reference: Reference, last: Observation, values: FloatArray, time_ns: int
+) -> Observation:
+    """A predicted epoch as the rules see it: forecast features, the rest the last epoch's.
+
+    The first forecast feature is the hole measure (:func:`reference_measure`); on an
+    untracked site it is the bar's death, so the predicted epoch keeps the last
+    epoch's birth and its length is the rest, which gives the rules that death.
+    """
     features = {k: float(v) for k, v in zip(FORECAST_FEATURES, values, strict=True)}
+    if not reference.tracked:
+        birth = float(last.features.get("h1_longest_birth", math.nan))
+        birth = birth if math.isfinite(birth) else 0.0  # the hole had closed: death is length
+        features["h1_longest_birth"] = birth
+        features["h1_longest_length"] = float(values[0]) - birth
     same = last.features.get(SAME_BLOCKS_DROP_STD)
     if same is not None:
         features[SAME_BLOCKS_DROP_STD] = float(same)
@@ -314,7 +336,7 @@ def _levels(
     """The levels the rules give each predicted epoch of ``path`` after ``history``."""
     step_ns = _step_ns(history)
     future = [
-        _future(history[-1], row, history[-1].time_ns + (h + 1) * step_ns)
+        _future(reference, history[-1], row, history[-1].time_ns + (h + 1) * step_ns)
         for h, row in enumerate(path)
     ]
     seen = [*history, *future]
@@ -530,7 +552,10 @@ def forecast_history(
     -------
     dict
         ``version``, ``origin_ns`` (the last epoch's time), ``epochs`` (the
-        history's length), ``horizon``, ``level_now``; ``steps``: one object
+        history's length), ``horizon``, ``level_now``, ``measure``
+        (``"length"``, or ``"death"`` on an untracked site: what the feature
+        ``h1_longest_length`` of the steps holds, the hole measure on the
+        reference's blocks, :func:`reference_measure`); ``steps``: one object
         per future epoch (``step``, ``level``, ``level_low`` and
         ``level_high`` of the pessimistic and optimistic paths, ``features``
         name -> ``{"value", "low", "high"}``, ``drop`` likewise,
@@ -549,6 +574,7 @@ def forecast_history(
         "epochs": len(history),
         "horizon": steps,
         "level_now": level_now.name,
+        "measure": "length" if reference.tracked else "death",
         "steps": [],
         "methods": {},
         "critical_in": None,
@@ -594,7 +620,7 @@ def forecast_history(
     methods["combination"] = {**combined, "method": "combination", "reason": why}
     best = methods[SHIPPED]
     if SHIPPED != "combination":
-        why = f"{_label(SHIPPED)} (the smallest error on the training campaign): {best['reason']}"
+        why = f"the shipped method (the smallest error on the training campaign): {best['reason']}"
     if best["critical_in"] is None and len(history) < need:
         # Say first what a person can do about it: wait for more surveys.
         why = f"too few epochs ({len(history)} stored, {need} needed) for the LS-SVM; {why}"
@@ -660,8 +686,8 @@ def _lssvm_forecast(
     return table, _method("lssvm", first, low, high, reason, models=chosen)
 
 
-def _drop_of(length: float | None, reference: Reference) -> float | None:
-    return None if length is None else 1.0 - length / reference.h1_longest_length
+def _drop_of(measure: float | None, reference: Reference) -> float | None:
+    return None if measure is None else 1.0 - measure / reference_measure(reference)
 
 
 def _num(value: float) -> float | None:

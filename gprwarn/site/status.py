@@ -108,7 +108,10 @@ def blank_status(site_id: str | None, level: str, reason: str) -> dict[str, Any]
 
 
 #: The layout of a stored forecast this gprwarn reads (:mod:`gprwarn.site.forecast`).
-FORECAST_VERSION = 1
+#: 2: ``measure`` names the hole measure forecast (an untracked site's is the bar's
+#: death; version 1 forecast untracked sites on the length scale and judged every
+#: predicted epoch OK), so a version-1 forecast is not read.
+FORECAST_VERSION = 2
 #: The key of a forecast ingest has marked out of date and not yet replaced.
 PENDING = "pending"
 
