@@ -316,9 +316,11 @@ def _region_text(site: Any, reference: Reference) -> str:
     """What the report says of a site's region; an untracked site says it is untracked."""
     if reference.tracked:
         return f"region of {len(site.region_ids)} blocks"
+    model = WarningSettings.from_dict(site.settings).extra.get("model")
+    keys = "the rules alone" if model in (None, "none") else f"the rules and the model {model}"
     return (
         f"untracked blocks (block_tracking = none): the {reference.n_region} blocks nearest "
-        "the opening, chosen again in every epoch; no movement key, the rules alone"
+        f"the opening, chosen again in every epoch; no movement key, {keys}"
     )
 
 
@@ -460,14 +462,22 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+def epoch_time_ns(text: str) -> int:
+    """An ``--epoch`` value as nanoseconds since 1970; ValueError if it is not an ISO time."""
+    try:
+        return int(np.datetime64(text.rstrip("Z"), "ns").astype(np.int64))
+    except ValueError:
+        raise ValueError(f"{text!r} is not an ISO time") from None
+
+
 def _select(records: Sequence[EpochRecord], wanted: Sequence[str]) -> list[int]:
     by_time = {int(r.time_ns): i for i, r in enumerate(records)}
     out = []
     for text in wanted:
         try:
-            t = int(np.datetime64(text.rstrip("Z"), "ns").astype(np.int64))
-        except ValueError:
-            raise ReportError(f"--epoch {text!r} is not an ISO time") from None
+            t = epoch_time_ns(text)
+        except ValueError as exc:
+            raise ReportError(f"--epoch {exc}") from None
         if t not in by_time:
             raise ReportError(f"--epoch {text!r}: no such epoch of this site in the store")
         out.append(by_time[t])
@@ -659,9 +669,10 @@ def make_report(
     settings = WarningSettings.from_dict(site.settings)
     status = site_status(store, site_id, now_s=now_s)
     rows = history_rows(store, site_id)
+    # The epochs asked for first: a page that cannot be made leaves no directory behind.
+    chosen = _select(records, epochs) if epochs else choose_epochs(records, site.reference_ns)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    chosen = _select(records, epochs) if epochs else choose_epochs(records, site.reference_ns)
 
     plot_longest_h1(records, reference, settings, out / "longest_h1.png", forecast)
     plot_h1_count(records, reference, out / "h1_count.png")

@@ -225,6 +225,19 @@ def test_requested_epochs_and_errors(tmp_path, store):
         make_report(store, "nowhere", tmp_path / "o")
 
 
+def test_a_bad_epoch_is_a_usage_error_and_leaves_no_directory(blast, tmp_path):
+    db, _, _ = blast
+    for epoch, code, words in (
+        ("garbage", 2, "'garbage' is not an ISO time"),  # usage: exit 2, as documented
+        ("2030-01-01T00:00:00Z", 1, "no such epoch of this site in the store"),
+    ):
+        out = tmp_path / f"page-{code}"
+        args = ["report", "--db", str(db), "sample-blast20", "-o", str(out), "--epoch", epoch]
+        result = CliRunner().invoke(main, args)
+        assert result.exit_code == code and words in result.output, result.output
+        assert not out.exists()
+
+
 def test_strings_from_the_store_are_escaped(tmp_path):
     site_id = "<b>tunnel & 'north' \"2\"</b>"
     path = write_survey(site_survey(site_id=site_id, convergence=[0.0] * 3), tmp_path / "s.nc")

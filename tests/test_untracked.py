@@ -291,6 +291,9 @@ def test_the_report_says_the_site_is_untracked(untracked_store, tmp_path):
     assert result.exit_code == 0, result.output
     index = (tmp_path / "r" / "index.html").read_text()
     assert "untracked blocks (block_tracking = none)" in index
+    # what warns it: the untracked model beside the rules, as `gprwarn site` says
+    assert "no movement key, the rules and the model default-untracked" in index
+    assert "the rules alone" not in index
 
 
 # ---------------------------------------------------------------- the store keeps the mode

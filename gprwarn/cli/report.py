@@ -7,6 +7,20 @@ import click
 from gprwarn.cli.options import db_option
 
 
+def _epochs(
+    ctx: click.Context, param: click.Parameter, values: tuple[str, ...]
+) -> tuple[str, ...]:
+    """Refuse an --epoch that is not an ISO time as the usage error it is (exit 2)."""
+    from gprwarn.report import epoch_time_ns
+
+    for value in values:
+        try:
+            epoch_time_ns(value)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc)) from None
+    return values
+
+
 @click.command()
 @click.argument("site")
 @db_option
@@ -22,6 +36,7 @@ from gprwarn.cli.options import db_option
     "--epoch",
     "epochs",
     multiple=True,
+    callback=_epochs,
     metavar="TIME",
     help="Draw the barcode of this epoch (ISO time); repeatable. Default: the "
     "reference, the first epoch of each new level, and the latest.",
