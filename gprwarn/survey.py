@@ -417,6 +417,11 @@ def _survey_from_dataset(ds: Any, name: str) -> Survey:
     )
 
 
+#: Largest coordinate magnitude a survey may hold (m): every projected coordinate on Earth
+#: is within about 2e7 m, and squares of larger numbers overflow in the movement channel.
+MAX_COORDINATE_M = 1e9
+
+
 def _check_positions(
     positions: npt.NDArray[np.float64], times: npt.NDArray[np.datetime64], breach: Any
 ) -> None:
@@ -429,6 +434,16 @@ def _check_positions(
         breach("x", f"epoch index {index} ({times[index]}) has no detected block (all NaN)")
     if np.isinf(positions).any():
         breach("x/y", "positions must be finite or NaN, not infinite")
+    with np.errstate(invalid="ignore"):
+        huge = np.abs(positions) > MAX_COORDINATE_M
+    if huge.any():
+        epoch, block = (int(i) for i in np.argwhere(huge)[0][:2])
+        breach(
+            "x/y",
+            f"positions must lie within {MAX_COORDINATE_M:.0e} m of the origin "
+            f"(epoch index {epoch}, block index {block}: {positions[epoch, block].tolist()}); "
+            "no projected coordinate on Earth is that large",
+        )
 
 
 def _read_times(ds: Any, breach: Any) -> npt.NDArray[np.datetime64]:

@@ -383,6 +383,26 @@ def test_a_zero_uncertainty_is_refused_not_read_as_missing(tmp_path):
     assert violation.variable == "sigma" and "positive" in violation.rule
 
 
+def test_a_coordinate_beyond_any_on_earth_is_refused(tmp_path):
+    """1e300 m once passed validate, and its square overflowed in the movement channel at
+    ingest (a numpy warning on stderr, which cron mails); 1e7 m (a UTM northing) passes."""
+    import netCDF4
+
+    ok = write_survey(_plain(positions=_plain().positions + 1e7), tmp_path / "utm.nc")
+    assert validate_survey(ok) == []
+    path = write_survey(_plain(), tmp_path / "huge.nc")
+    with netCDF4.Dataset(path, "a") as ds:
+        x = ds["x"][:]
+        x[2, 1] = 1e300  # (block, time): block 2 at epoch 1
+        ds["x"][:] = x
+    (violation,) = validate_survey(path)
+    assert violation.variable == "x/y"
+    assert "within 1e+09 m of the origin (epoch index 1, block index 2" in violation.rule
+    result = CliRunner().invoke(main, ["ingest", "--db", str(tmp_path / "db.sqlite"), str(path)])
+    assert result.exit_code == 1 and "x/y: positions must lie within" in result.output
+    assert "RuntimeWarning" not in result.output
+
+
 def test_every_breach_is_reported_at_once(tmp_path):
     """A bad site_id does not hide a bad position_sigma or a partial opening behind it."""
     import netCDF4

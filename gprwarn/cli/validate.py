@@ -9,7 +9,7 @@ import click
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option(
     "--region-size",
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=3),
     default=42,
     show_default=True,
     help="Blocks in the region of a new site, as 'gprwarn ingest --region-size' would take.",
