@@ -206,6 +206,17 @@ def test_an_untracked_site_is_forecast_on_the_bars_death():
     assert f["methods"]["naive"]["critical_in"] == 3
 
 
+def test_no_forecast_feature_goes_below_zero():
+    """A hole closing by a tenth of its length an epoch: carried on, it would pass zero."""
+    drops = [0.1 * t + 0.002 * (-1) ** t for t in range(10)]
+    f = forecast_history(_reference(), _history(drops), [H1DropRule()], level_now=Level.WARNING)
+    for step in f["steps"]:
+        for bounds in step["features"].values():
+            assert all(v is None or v >= 0.0 for v in bounds.values())
+        assert all(v is None or v <= 1.0 for v in step["drop"].values())
+    assert f["steps"][-1]["features"]["h1_longest_length"]["value"] == 0.0  # closed
+
+
 def test_a_quiet_site_is_not_critical_within_the_horizon():
     rng = np.random.default_rng(3)
     drops = rng.normal(0.0, 0.003, size=12)

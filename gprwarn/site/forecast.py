@@ -390,7 +390,9 @@ def _lssvm_paths(matrix: FloatArray, steps: int) -> _Paths:
         point[:, ok], low[:, ok], high[:, ok] = p, lo, hi
         for j, name in zip(np.flatnonzero(ok), model.chosen_, strict=True):
             chosen[j] = name
-    return _Paths(point, low, high, chosen)
+    # Every forecast feature is a length, a count or a mean of lengths: none is negative
+    # (a hole measure of 0 is a hole that has closed, a drop of 100 %).
+    return _Paths(*(np.maximum(a, 0.0) for a in (point, low, high)), chosen)
 
 
 def _naive_path(matrix: FloatArray, steps: int) -> FloatArray:
@@ -400,7 +402,7 @@ def _naive_path(matrix: FloatArray, steps: int) -> FloatArray:
     out = matrix[-1][None, :] + h * change[None, :]
     held = ~np.isfinite(out)
     out[held] = _hold_last(matrix, steps)[held]
-    return out
+    return np.maximum(out, 0.0)  # as the LS-SVM's paths: no feature is negative
 
 
 #: Which bound of each feature makes the drop rules' reading worse (True: the lower).
