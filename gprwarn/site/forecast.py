@@ -392,7 +392,7 @@ def _lssvm_paths(matrix: FloatArray, steps: int) -> _Paths:
             chosen[j] = name
     # Every forecast feature is a length, a count or a mean of lengths: none is negative
     # (a hole measure of 0 is a hole that has closed, a drop of 100 %).
-    return _Paths(*(np.maximum(a, 0.0) for a in (point, low, high)), chosen)
+    return _Paths(np.maximum(point, 0.0), np.maximum(low, 0.0), np.maximum(high, 0.0), chosen)
 
 
 def _naive_path(matrix: FloatArray, steps: int) -> FloatArray:
