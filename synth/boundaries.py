@@ -32,9 +32,26 @@ class Boundary:
 
 
 def find_boundary(
-    px: npt.NDArray[np.float64], py: npt.NDArray[np.float64], radius: float
+    px: npt.NDArray[np.float64],
+    py: npt.NDArray[np.float64],
+    radius: float,
+    lattice: str = "rows",
 ) -> Boundary:
-    """The outermost disk of every row (sides) and the bottom and top rows."""
+    """The outermost disk of every row (sides) and the bottom and top rows.
+
+    For a ``"columns"`` packing (:attr:`synth.scene.Scene.lattice`): the first and
+    last columns (sides) and the lowest and highest disk of every column.
+    """
+    if lattice == "columns":
+        turned = find_boundary(py, px, radius)
+        return Boundary(
+            left=turned.bottom,
+            right=turned.top,
+            bottom=turned.left,
+            top=turned.right,
+            side_length=turned.row_length,
+            row_length=turned.side_length,
+        )
     rows = np.round((py - py.min()) / (math.sqrt(3.0) * radius)).astype(np.int64)
     order = np.lexsort((px, rows))
     r_sorted = rows[order]

@@ -13,7 +13,7 @@ from synth.blast import STUDY_PEAK_PRESSURE, Pulse
 from synth.campaign import campaign
 from synth.integrator import SimulationError
 from synth.options import physics_option
-from synth.scene import PRESETS, preset
+from synth.scene import LATTICES, PRESETS, preset
 from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig, with_physics
 
 
@@ -64,6 +64,27 @@ def _on_terminal() -> bool:
     help="Drop the block identities (block_tracking = none): each epoch's blocks "
     "dealt into slots in an order drawn afresh from --seed.",
 )
+@click.option(
+    "--lattice",
+    type=click.Choice(LATTICES),
+    default="rows",
+    show_default=True,
+    help="How the hexagonal packing lies: rows along x, or turned 90 degrees (columns), "
+    "whose roof can yield under its horizontal stress (docs/SIMULATOR.md).",
+)
+@click.option(
+    "--damage-threshold",
+    type=click.FloatRange(0, 1, max_open=True),
+    default=None,
+    help="Blast damage for bonds loaded beyond this share of their strength "
+    "(default: the run configuration's, 0.5).",
+)
+@click.option(
+    "--damage-rate",
+    type=click.FloatRange(min=0),
+    default=None,
+    help="Damage per blast of a bond loaded to its strength (default 0.5).",
+)
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True)
 def blast(
     preset_name: str,
@@ -78,6 +99,9 @@ def blast(
     site_id: str,
     physics: str,
     untracked: bool,
+    lattice: str,
+    damage_threshold: float | None,
+    damage_rate: float | None,
     out: Path,
 ) -> None:
     """Simulate a blast sequence (or a quiet site) and write it as a survey file."""
@@ -85,12 +109,16 @@ def blast(
 
     if epochs is not None and blasts != 0:
         raise click.UsageError("--epochs is only for a quiet site (--blasts 0)")
-    scene = preset(preset_name)
+    scene = preset(preset_name).with_(lattice=lattice)
     if particle_radius is not None:
         scene = scene.with_(particle_radius=particle_radius)
     config = RunConfig(
         blasts=blasts, pulse=Pulse(peak=peak_pressure, calibration=calibration), seed=seed
     )
+    if damage_threshold is not None:
+        config = dataclasses.replace(config, damage_threshold=damage_threshold)
+    if damage_rate is not None:
+        config = dataclasses.replace(config, damage_rate=damage_rate)
     scene, config = with_physics(physics, scene, config)
     bar_state: dict[str, object] = {}
 

@@ -50,9 +50,17 @@ class Packing:
 
 
 def hexagonal_packing(
-    width: float, height: float, radius: float
+    width: float, height: float, radius: float, lattice: str = "rows"
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Centres of touching disks of ``radius`` in a hexagonal packing filling the box."""
+    """Centres of touching disks of ``radius`` in a hexagonal packing filling the box.
+
+    ``lattice`` ``"rows"``: rows along x, bonds at 0, 60 and 120 degrees;
+    ``"columns"``: the packing of the transposed box, transposed (bonds at 30, 90
+    and 150 degrees).
+    """
+    if lattice == "columns":
+        y, x = hexagonal_packing(height, width, radius)
+        return x, y
     row_pitch = math.sqrt(3.0) * radius
     rows = math.floor((height - 2 * radius) / row_pitch) + 1
     xs, ys = [], []
@@ -78,7 +86,7 @@ def build_packing(scene: Scene, rng: np.random.Generator) -> Packing:
     different joint blocks crosses a joint.
     """
     r = scene.particle_radius
-    x, y = hexagonal_packing(scene.width, scene.height, r)
+    x, y = hexagonal_packing(scene.width, scene.height, r, scene.lattice)
     cells = joint_cells(scene, x, y)
     unique, block = np.unique(cells, axis=0, return_inverse=True)
     block = block.reshape(-1).astype(np.int64)

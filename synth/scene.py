@@ -77,6 +77,10 @@ class JointProperties:
 DEFAULT_K0 = 1.5
 
 
+#: How the hexagonal packing can lie (:attr:`Scene.lattice`).
+LATTICES: tuple[str, ...] = ("rows", "columns")
+
+
 @dataclass(frozen=True)
 class Scene:
     """The 2-D tunnel scene with the study's defaults (plane strain, unit thickness).
@@ -109,6 +113,13 @@ class Scene:
         Rolling-resistance coefficient mu_r of contacts: the moment that stops a
         disk rolling is ``mu_r R_eff F_n``. Rubble of angular blocks interlocks;
         round disks without it roll like sand.
+    lattice
+        How the hexagonal packing lies: ``"rows"``, rows of disks along x (bonds
+        at 0, 60 and 120 degrees), or ``"columns"``, the same packing turned 90
+        degrees (bonds at 30, 90 and 150). Elastically the same; not in strength:
+        a compression along a line of bonds (the roof's horizontal stress, in
+        rows) has no bond to break, where in columns it pulls the vertical bonds
+        apart (docs/SIMULATOR.md, "The lattice turned").
     """
 
     width: float = 140.0
@@ -128,6 +139,11 @@ class Scene:
     k0: float | None = DEFAULT_K0
     bond_radius: float = 0.0
     rolling_friction: float = 0.0
+    lattice: str = "rows"
+
+    def __post_init__(self) -> None:
+        if self.lattice not in LATTICES:
+            raise ValueError(f"lattice must be one of {', '.join(LATTICES)}, got {self.lattice!r}")
 
     @property
     def lateral_stress_ratio(self) -> float:

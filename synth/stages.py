@@ -152,16 +152,25 @@ def geostatic_rest_lengths(
     ones F_h = sqrt(3) r t P_xx - F_d / 2. The surface is taken half a row
     pitch above the top row, which makes the top row's weight balance exactly.
     Starting in equilibrium avoids the shock (and the spurious joint opening)
-    of switching gravity on at once.
+    of switching gravity on at once. A ``"columns"`` packing is the same with x
+    and y exchanged: bonds at 30 and 150 degrees carry (2/3) sqrt(3) r t P_xx,
+    the vertical ones sqrt(3) r t P_yy less half that, and the surface is a
+    radius above the highest disks (its columns' tops alternate by a radius).
     """
     r, t = scene.particle_radius, scene.thickness
     x, y, i, j = packing.x, packing.y, packing.bond_i, packing.bond_j
     dx, dy = x[j] - x[i], y[j] - y[i]
     d = np.hypot(dx, dy)
-    surface = y.max() + 0.5 * math.sqrt(3.0) * r
+    columns = scene.lattice == "columns"
+    surface = y.max() + (r if columns else 0.5 * math.sqrt(3.0) * r)
     depth = np.maximum(surface - 0.5 * (y[i] + y[j]), 0.0)
     p_yy = scene.rock.density * scene.gravity * depth
     p_xx = scene.lateral_stress_ratio * p_yy
+    if columns:
+        f_inclined = (2.0 / 3.0) * math.sqrt(3.0) * r * t * p_xx
+        f_vertical = math.sqrt(3.0) * r * t * p_yy - 0.5 * f_inclined
+        force = np.where(np.abs(dx) < 0.1 * d, f_vertical, f_inclined)
+        return d + force / kn
     f_d = (2.0 / 3.0) * math.sqrt(3.0) * r * t * p_yy
     f_h = math.sqrt(3.0) * r * t * p_xx - 0.5 * f_d
     horizontal = np.abs(dy) < 0.1 * d
@@ -210,7 +219,9 @@ class Simulation:
             dt_safety=self.config.dt_safety,
             sleep=self.config.sleep,
         )
-        self.boundary = find_boundary(self.model.px, self.model.py, scene.particle_radius)
+        self.boundary = find_boundary(
+            self.model.px, self.model.py, scene.particle_radius, scene.lattice
+        )
         self.ref_x = self.model.px.copy()
         self.ref_y = self.model.py.copy()
         self.n_bonds0 = 0

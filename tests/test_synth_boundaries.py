@@ -88,3 +88,19 @@ def test_absorbing_boundary_takes_most_of_the_pulse():
     free, bf = strip()
     e_free = run_pulse(free, bf, (SCENE.width + 40) / cp + 0.03, absorb=False)[-1][1]
     assert e_free > 0.9 * incident  # without dashpots the energy stays in the strip
+
+
+def test_a_columns_packing_has_its_sides_bottom_and_top():
+    """The turned packing's boundary: its first and last columns, each column's ends."""
+    scene = Scene(width=30.0, height=20.0, particle_radius=1.0, joint_sets=(), lattice="columns")
+    p = build_packing(scene, np.random.default_rng(0))
+    b = find_boundary(p.x, p.y, 1.0, "columns")
+    np.testing.assert_array_equal(np.sort(b.left), np.flatnonzero(np.isclose(p.x, p.x.min())))
+    np.testing.assert_array_equal(np.sort(b.right), np.flatnonzero(np.isclose(p.x, p.x.max())))
+    columns = np.unique(np.round(p.x, 6))
+    assert len(b.bottom) == len(b.top) == len(columns)
+    for ends, pick in ((b.bottom, np.argmin), (b.top, np.argmax)):
+        for i in ends:
+            same = np.flatnonzero(np.isclose(p.x, p.x[i]))
+            assert i == same[pick(p.y[same])]
+    assert (b.side_length, b.row_length) == (2.0, pytest.approx(math.sqrt(3.0)))

@@ -23,6 +23,22 @@ def test_packing_touches_and_stays_inside(width, height, radius):
         assert d[:, 1] == pytest.approx(2 * radius)  # nearest neighbour touches, no overlap
 
 
+def test_a_columns_packing_is_the_rows_packing_turned():
+    x, y = hexagonal_packing(30.0, 20.0, 1.0, "columns")
+    rx, ry = hexagonal_packing(20.0, 30.0, 1.0)
+    np.testing.assert_array_equal(x, ry)
+    np.testing.assert_array_equal(y, rx)
+    assert (x >= 1.0 - 1e-9).all() and (x <= 29.0 + 1e-9).all()
+    assert (y >= 1.0 - 1e-9).all() and (y <= 19.0 + 1e-9).all()
+    s = Scene(width=30, height=20, particle_radius=1.0, joint_sets=(), lattice="columns")
+    p = build_packing(s, np.random.default_rng(0))
+    angles = np.degrees(np.arctan2(p.y[p.bond_j] - p.y[p.bond_i], p.x[p.bond_j] - p.x[p.bond_i]))
+    angles = np.round(np.mod(angles, 180.0), 6)
+    assert set(angles.tolist()) == {30.0, 90.0, 150.0}  # none horizontal
+    with pytest.raises(ValueError, match="lattice must be one of rows, columns"):
+        Scene(lattice="diagonal")
+
+
 def test_bonds_are_the_touching_pairs_and_interior_has_six():
     s = Scene(width=30, height=20, particle_radius=1.0, joint_sets=())
     p = build_packing(s, np.random.default_rng(0))

@@ -9,14 +9,20 @@ from synth.boundaries import apply_rollers, replace_rollers_by_dashpots
 from synth.stages import RunConfig, Simulation
 
 
-def test_vertical_stress_at_depth_is_rho_g_h():
-    sim = Simulation(SMALL, RunConfig())
+@pytest.mark.parametrize("lattice", ["rows", "columns"])
+def test_vertical_stress_at_depth_is_rho_g_h(lattice):
+    scene = SMALL.with_(lattice=lattice)
+    sim = Simulation(scene, RunConfig())
     m = sim.model
     apply_rollers(m, sim.boundary)
     sim._settle(2.0, "gravity", None)
     p = m.pairs
-    surface = m.py.max() + 0.5 * np.sqrt(3) * SMALL.particle_radius
+    top = 0.5 * np.sqrt(3) if lattice == "rows" else 1.0  # half a row, or a radius, above
+    surface = m.py.max() + top * SMALL.particle_radius
     for depth in (10.0, 20.0, 30.0):
+        if lattice == "columns":
+            # Its disks sit at every multiple of a radius below the top: cut between two.
+            depth -= 0.5 * SMALL.particle_radius
         y0 = surface - depth
         lo = np.minimum(m.py[p.i], m.py[p.j])
         hi = np.maximum(m.py[p.i], m.py[p.j])
