@@ -25,7 +25,7 @@ def strip(scene=SCENE):
     m = Model(p.x, p.y, p.radius, scene.disk_density(), bonds, contact_law(scene, 0.0), p.block)
     # Uniaxial strain: no vertical motion anywhere, so the wave is a plane P wave.
     m.free_y[:] = 0.0
-    return m, find_boundary(m.px, m.py, scene.particle_radius)
+    return m, find_boundary(m.px, m.py, scene.particle_radius, scene.lattice)
 
 
 def pulse_on_left(m, b, peak=1e6, duration=0.02):
@@ -57,8 +57,9 @@ def run_pulse(m, b, duration, absorb):
     return samples
 
 
-def test_p_wave_speed_matches_the_rocks():
-    m, b = strip()
+@pytest.mark.parametrize("lattice", ["rows", "columns"])
+def test_p_wave_speed_matches_the_rocks(lattice):
+    m, b = strip(SCENE.with_(lattice=lattice))
     samples = run_pulse(m, b, 0.07, absorb=False)
     x = m.px
     # Arrival at two stations: the time the particle velocity peaks there.
@@ -73,8 +74,9 @@ def test_p_wave_speed_matches_the_rocks():
     assert speed == pytest.approx(expected, rel=0.10)
 
 
-def test_absorbing_boundary_takes_most_of_the_pulse():
-    m, b = strip()
+@pytest.mark.parametrize("lattice", ["rows", "columns"])
+def test_absorbing_boundary_takes_most_of_the_pulse(lattice):
+    m, b = strip(SCENE.with_(lattice=lattice))
     cp = SCENE.lattice_p_wave_speed()
     # The 20 ms pulse is 34 m long; at 0.045 s it is all inside, clear of both ends.
     samples = run_pulse(m, b, (SCENE.width + 40) / cp + 0.03, absorb=True)
@@ -85,7 +87,7 @@ def test_absorbing_boundary_takes_most_of_the_pulse():
     # What is left after the pulse met the dashpots (it would bounce back whole off a
     # free end): measured 0.2 % of the incident energy.
     assert reflected < 0.01 * incident
-    free, bf = strip()
+    free, bf = strip(SCENE.with_(lattice=lattice))
     e_free = run_pulse(free, bf, (SCENE.width + 40) / cp + 0.03, absorb=False)[-1][1]
     assert e_free > 0.9 * incident  # without dashpots the energy stays in the strip
 
