@@ -481,14 +481,7 @@ def _assemble(rows: list[_Row], names: Mapping[str, str], problems: list[PickPro
         positions[e, b] = row.coords
         if sigma is not None and row.sigma is not None:
             sigma[e, b] = row.sigma
-    events = _epoch_events(rows, times, names, problems)
-    return _Arrays(
-        times=np.array(times, dtype=np.int64).astype("datetime64[ns]"),
-        block_ids=np.array(ids, dtype=np.int64),
-        positions=positions,
-        sigma=sigma,
-        events=events,
-    )
+    return _arrays(times, np.array(ids, dtype=np.int64), positions, sigma, rows, names, problems)
 
 
 def _assemble_untracked(
@@ -513,13 +506,26 @@ def _assemble_untracked(
             positions[e, b] = row.coords
             if sigma is not None and row.sigma is not None:
                 sigma[e, b] = row.sigma
-    events = _epoch_events(rows, times, names, problems)
+    slot_ids = np.arange(slots, dtype=np.int64)
+    return _arrays(times, slot_ids, positions, sigma, rows, names, problems)
+
+
+def _arrays(
+    times: list[int],
+    block_ids: npt.NDArray[np.int64],
+    positions: npt.NDArray[np.float64],
+    sigma: npt.NDArray[np.float64] | None,
+    rows: list[_Row],
+    names: Mapping[str, str],
+    problems: list[PickProblem],
+) -> _Arrays:
+    """The assembled arrays, with each epoch's event checked (:func:`_epoch_events`)."""
     return _Arrays(
         times=np.array(times, dtype=np.int64).astype("datetime64[ns]"),
-        block_ids=np.arange(slots, dtype=np.int64),
+        block_ids=block_ids,
         positions=positions,
         sigma=sigma,
-        events=events,
+        events=_epoch_events(rows, times, names, problems),
     )
 
 
