@@ -15,6 +15,7 @@ nothing imports it until a scheduler is asked for.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import itertools
 import logging
@@ -24,6 +25,11 @@ from concurrent.futures import CancelledError
 from typing import Any
 
 from gprwarn.exceptions import DistributedMissing, SchedulerLost, TaskLost
+
+#: What a client's calls raise when its scheduler cannot be reached. On Python 3.10
+#: asyncio's timeout is not the built-in TimeoutError (they are one class from 3.11),
+#: and the floor dask raises asyncio's when a scheduler has gone.
+_UNREACHABLE = (OSError, TimeoutError, asyncio.TimeoutError)
 
 #: How many times a task may lose its worker (killed, out of memory, host gone)
 #: before the scheduler gives it up; dask's own default, stated so a local
@@ -133,7 +139,7 @@ def connect(scheduler: str, jobs: int) -> Iterator[Any]:
     with _quiet_distributed():
         try:
             client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
+        except (OSError, TimeoutError, asyncio.TimeoutError, ValueError) as exc:
             raise SchedulerLost(f"cannot reach the dask scheduler at {scheduler}: {exc}") from None
         try:
             yield client
@@ -196,7 +202,7 @@ def as_completed(
                 raise SchedulerLost(lost)
             try:
                 threads = sum(client.nthreads().values())
-            except OSError:
+            except _UNREACHABLE:
                 raise SchedulerLost(lost) from None
             return max(TASKS_PER_THREAD * threads, 2) - len(index)
 
