@@ -19,6 +19,7 @@ import decimal
 import os
 import re
 import tempfile
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from decimal import Decimal
@@ -269,11 +270,7 @@ def read_picks(
         problems.append(PickProblem(str(paths[0]), 1, "(file)", "no picks (no data rows)"))
     if problems:
         raise PicksError(problems)
-    arrays = (
-        _assemble_untracked(rows, names, problems)
-        if untracked
-        else _assemble(rows, names, problems)
-    )
+    arrays = _assemble(rows, names, problems, untracked)
     if problems:
         # in the order of the files and their lines, whichever check found each
         order = {str(p): k for k, p in enumerate(paths)}
@@ -300,7 +297,7 @@ def _read_file(
     metres_per_unit: Decimal,
     clock: TimeUnits | None,
     problems: list[PickProblem],
-    required: tuple[str, ...] = ("time", "block_id", "x", "y"),
+    required: tuple[str, ...] = REQUIRED_FIELDS,
 ) -> tuple[list[_Row], bool | None]:
     """The rows of one file and whether it has z (None: no header read).
 
@@ -346,7 +343,7 @@ def _header_index(
     names: Mapping[str, str],
     asked: set[str],
     problems: list[PickProblem],
-    required: tuple[str, ...] = ("time", "block_id", "x", "y"),
+    required: tuple[str, ...] = REQUIRED_FIELDS,
 ) -> dict[str, int] | None:
     """Field -> column index; None (and a problem each) when a column is missing or twice."""
     before = len(problems)
@@ -452,77 +449,53 @@ class _Arrays:
     events: npt.NDArray[np.int64] | None
 
 
-def _assemble(rows: list[_Row], names: Mapping[str, str], problems: list[PickProblem]) -> _Arrays:
-    """The (epochs, blocks) arrays of the rows; a block without a row in an epoch is NaN."""
+def _assemble(
+    rows: list[_Row], names: Mapping[str, str], problems: list[PickProblem], untracked: bool
+) -> _Arrays:
+    """The (epochs, blocks) arrays of the rows; a block without a row in an epoch is NaN.
+
+    Tracked picks: a column per block id, each block picked once an epoch. Untracked
+    picks: each epoch's rows in slots ``0, 1, ...`` as they come, as many slots as the
+    fullest epoch has rows (the slot ids mean nothing from one epoch to the next).
+    """
     times = sorted({r.time_ns for r in rows})
-    ids = sorted({r.block_id for r in rows if r.block_id is not None})  # all, when tracked
     epoch_of = {t: i for i, t in enumerate(times)}
-    block_of = {b: i for i, b in enumerate(ids)}
+    if untracked:
+        filled = dict.fromkeys(times, 0)  # slots dealt so far in each epoch
+        ids = np.arange(max(Counter(r.time_ns for r in rows).values()), dtype=np.int64)
+    else:
+        ids = np.array(sorted({r.block_id for r in rows if r.block_id is not None}), np.int64)
+        block_of = {int(b): i for i, b in enumerate(ids)}
     positions = np.full((len(times), len(ids), len(rows[0].coords)), np.nan)
     with_sigma = any(r.sigma is not None for r in rows)
     sigma = np.full((len(times), len(ids)), np.nan) if with_sigma else None
     seen: dict[tuple[int, int | None], _Row] = {}
     for row in rows:
-        key = (row.time_ns, row.block_id)
-        first = seen.setdefault(key, row)
-        if first is not row:
-            problems.append(
-                PickProblem(
-                    row.file,
-                    row.line,
-                    names["block_id"],
-                    f"block {row.block_id} at {format_instant(row.time_ns)} is picked twice "
-                    f"(first at {first.file}:{first.line})",
+        if untracked:
+            b = filled[row.time_ns]
+            filled[row.time_ns] += 1
+        else:
+            first = seen.setdefault((row.time_ns, row.block_id), row)
+            if first is not row:
+                problems.append(
+                    PickProblem(
+                        row.file,
+                        row.line,
+                        names["block_id"],
+                        f"block {row.block_id} at {format_instant(row.time_ns)} is picked "
+                        f"twice (first at {first.file}:{first.line})",
+                    )
                 )
-            )
-            continue
-        assert row.block_id is not None  # tracked picks: every row has one
-        e, b = epoch_of[row.time_ns], block_of[row.block_id]
+                continue
+            assert row.block_id is not None  # tracked picks: every row has one
+            b = block_of[row.block_id]
+        e = epoch_of[row.time_ns]
         positions[e, b] = row.coords
         if sigma is not None and row.sigma is not None:
             sigma[e, b] = row.sigma
-    return _arrays(times, np.array(ids, dtype=np.int64), positions, sigma, rows, names, problems)
-
-
-def _assemble_untracked(
-    rows: list[_Row], names: Mapping[str, str], problems: list[PickProblem]
-) -> _Arrays:
-    """The arrays of untracked picks: each epoch's rows in slots ``0, 1, ...`` as they come.
-
-    As many slots as the fullest epoch has rows; the slot ids mean nothing from
-    one epoch to the next. The events follow :func:`_assemble`'s rules.
-    """
-    times = sorted({r.time_ns for r in rows})
-    epoch_of = {t: i for i, t in enumerate(times)}
-    per_epoch: list[list[_Row]] = [[] for _ in times]
-    for row in rows:
-        per_epoch[epoch_of[row.time_ns]].append(row)
-    slots = max(len(epoch) for epoch in per_epoch)
-    positions = np.full((len(times), slots, len(rows[0].coords)), np.nan)
-    with_sigma = any(r.sigma is not None for r in rows)
-    sigma = np.full((len(times), slots), np.nan) if with_sigma else None
-    for e, epoch in enumerate(per_epoch):
-        for b, row in enumerate(epoch):
-            positions[e, b] = row.coords
-            if sigma is not None and row.sigma is not None:
-                sigma[e, b] = row.sigma
-    slot_ids = np.arange(slots, dtype=np.int64)
-    return _arrays(times, slot_ids, positions, sigma, rows, names, problems)
-
-
-def _arrays(
-    times: list[int],
-    block_ids: npt.NDArray[np.int64],
-    positions: npt.NDArray[np.float64],
-    sigma: npt.NDArray[np.float64] | None,
-    rows: list[_Row],
-    names: Mapping[str, str],
-    problems: list[PickProblem],
-) -> _Arrays:
-    """The assembled arrays, with each epoch's event checked (:func:`_epoch_events`)."""
     return _Arrays(
         times=np.array(times, dtype=np.int64).astype("datetime64[ns]"),
-        block_ids=block_ids,
+        block_ids=ids,
         positions=positions,
         sigma=sigma,
         events=_epoch_events(rows, times, names, problems),
