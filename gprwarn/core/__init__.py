@@ -34,6 +34,7 @@ from gprwarn.core.state import (
     hole_measure,
     observe,
     reference_length,
+    reference_measure,
     relative_drop,
 )
 
@@ -66,6 +67,7 @@ __all__ = [
     "observe",
     "reason_of",
     "reference_length",
+    "reference_measure",
     "register_rule",
     "relative_drop",
     "severity",

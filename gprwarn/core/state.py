@@ -210,6 +210,14 @@ SAME_BLOCKS_REFERENCE = "reference_h1_longest_length"
 SAME_BLOCKS_DROP_STD = "reference_h1_drop_std"
 
 
+def reference_measure(reference: Reference) -> float:
+    """The reference's :func:`hole_measure` on its whole region: its longest H1 bar, or on
+    an untracked site that bar's death."""
+    if not reference.tracked and reference.h1_longest_death is not None:
+        return float(reference.h1_longest_death)
+    return reference.h1_longest_length
+
+
 def reference_length(reference: Reference, observation: Observation) -> float:
     """The longest H1 bar of the reference, on the blocks this epoch detected.
 
@@ -217,15 +225,14 @@ def reference_length(reference: Reference, observation: Observation) -> float:
     (one missing block of a 42-block ring moves the longest H1 bar by tens of
     per cent), so an epoch is compared with the reference cloud less the same
     blocks. Ingest computes that length when blocks are missing; otherwise the
-    whole reference applies. An untracked site has no same blocks: its
-    reference is the reference's :func:`hole_measure`, the longest bar's death.
+    whole reference applies (:func:`reference_measure`). An untracked site has no
+    same blocks: its reference is the longest bar's death.
     """
-    if not reference.tracked and reference.h1_longest_death is not None:
-        return float(reference.h1_longest_death)
-    same_blocks = float(observation.features.get(SAME_BLOCKS_REFERENCE, math.nan))
-    if math.isfinite(same_blocks) and same_blocks > 0:
-        return same_blocks
-    return reference.h1_longest_length
+    if reference.tracked or reference.h1_longest_death is None:
+        same_blocks = float(observation.features.get(SAME_BLOCKS_REFERENCE, math.nan))
+        if math.isfinite(same_blocks) and same_blocks > 0:
+            return same_blocks
+    return reference_measure(reference)
 
 
 def hole_measure(reference: Reference, features: Mapping[str, float]) -> float:

@@ -37,7 +37,7 @@ that missed blocks is compared with the reference on the same blocks, so its
 raw length jumps with every missed block. It is forecast as the length on
 the reference's own blocks that gives the epoch's drop,
 ``L_ref (1 - drop)`` (on an untracked site, whose drop is read on the bar's
-death, as the death ``D_ref (1 - drop)``: :func:`reference_measure`), and a
+death, as the death ``D_ref (1 - drop)``: :func:`gprwarn.core.reference_measure`), and a
 predicted epoch is judged with the whole
 reference (its uncertainty, missing blocks, same-blocks noise and movement
 are the last epoch's).
@@ -68,6 +68,7 @@ from gprwarn.core import (
     evaluate,
     hold,
     observe,
+    reference_measure,
     relative_drop,
 )
 from gprwarn.forecast import FeatureForecaster, min_epochs
@@ -276,14 +277,6 @@ def _movement_series(
 # ---------------------------------------------------------------- the feature forecast
 
 
-def reference_measure(reference: Reference) -> float:
-    """The reference's hole measure: its longest H1 bar (tracked), or that bar's death
-    (untracked: the measure an untracked site's drop is read on, docs/TOPOLOGY.md)."""
-    if reference.tracked or reference.h1_longest_death is None:
-        return reference.h1_longest_length
-    return reference.h1_longest_death
-
-
 def _drop_measure(reference: Reference, obs: Observation) -> float:
     """The hole measure on the reference's own blocks that gives this epoch's drop."""
     return reference_measure(reference) * (1.0 - relative_drop(reference, obs))
@@ -303,7 +296,7 @@ def _future(
 ) -> Observation:
     """A predicted epoch as the rules see it: forecast features, the rest the last epoch's.
 
-    The first forecast feature is the hole measure (:func:`reference_measure`); on an
+    The first forecast feature is the hole measure (:func:`gprwarn.core.reference_measure`); on an
     untracked site it is the bar's death, so the predicted epoch keeps the last
     epoch's birth and its length is the rest, which gives the rules that death.
     """
@@ -557,7 +550,7 @@ def forecast_history(
         history's length), ``horizon``, ``level_now``, ``measure``
         (``"length"``, or ``"death"`` on an untracked site: what the feature
         ``h1_longest_length`` of the steps holds, the hole measure on the
-        reference's blocks, :func:`reference_measure`); ``steps``: one object
+        reference's blocks, :func:`gprwarn.core.reference_measure`); ``steps``: one object
         per future epoch (``step``, ``level``, ``level_low`` and
         ``level_high`` of the pessimistic and optimistic paths, ``features``
         name -> ``{"value", "low", "high"}``, ``drop`` likewise,
