@@ -434,8 +434,8 @@ def _check_positions(
         breach("x", f"epoch index {index} ({times[index]}) has no detected block (all NaN)")
     if np.isinf(positions).any():
         breach("x/y", "positions must be finite or NaN, not infinite")
-    with np.errstate(invalid="ignore"):
-        huge = np.abs(positions) > MAX_COORDINATE_M
+    # Finite ones only: an infinite position has its own breach just above.
+    huge = np.isfinite(positions) & (np.abs(positions) > MAX_COORDINATE_M)
     if huge.any():
         epoch, block = (int(i) for i in np.argwhere(huge)[0][:2])
         breach(
