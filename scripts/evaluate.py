@@ -266,23 +266,23 @@ def _first(levels: object, at_least: int, start: int) -> int | None:
 def late_reasons(ev: object, late: list[str], by_source: dict) -> list[str]:
     """Why the movement key stayed quiet where the displacement alarm went off, per sequence.
 
-    The displacement alarm's threshold is the largest value its statistic takes on the
-    held-out quiet epochs themselves (their false-alarm rate is 0); the movement key's
-    limit comes from the noise model alone. So the sentence gives the movement key's
-    largest-block z at that epoch, its limit, and how often noise alone would exceed
-    that z: the false-alarm rate an a-priori limit low enough to catch it would have.
+    ``late`` are the sequences' sources. The displacement alarm's threshold is the
+    largest value its statistic takes on the held-out quiet epochs themselves (their
+    false-alarm rate is 0); the movement key's limit comes from the noise model alone.
+    So the sentence gives the movement key's largest-block z at that epoch, its limit,
+    and how often noise alone would exceed that z: the false-alarm rate an a-priori
+    limit low enough to catch it would have.
     """
     from scipy import special
 
-    from gprwarn.movement import REGION_BLOCKS
+    from gprwarn.movement import FALSE_ALARM_P, REGION_BLOCKS
 
     s = ev.scores  # type: ignore[attr-defined]
     threshold = s["displacement"].thresholds.get("warning_sigmas", math.nan)
-    index = {Path(src).stem: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
+    index = {src: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
     out = []
-    for name in late:
-        i = index[name]
-        seq = by_source[ev.sequences[i]]  # type: ignore[attr-defined]
+    for src in late:
+        i, seq, name = index[src], by_source[src], Path(src).stem
         t = _first(ev.levels["displacement"][i], 1, seq.reference_index)  # type: ignore[attr-defined]
         if t is None:
             continue
@@ -298,9 +298,9 @@ def late_reasons(ev: object, late: list[str], by_source: dict) -> list[str]:
             f"{name}, epoch {t}: the displacement alarm's statistic passed its threshold "
             f"({threshold:.2f}, the largest value of the quiet epochs here); the movement "
             f"key's largest block was {z:.2f} sigma after registration, under its limit "
-            f"{limit:.2f} (noise alone exceeds it once in 15,000 epochs). A limit low "
-            f"enough to catch it is one that noise alone exceeds once in {once_in:,.0f} "
-            "epochs of a site."
+            f"{limit:.2f} (noise alone exceeds it once in {1 / FALSE_ALARM_P:,.0f} epochs). "
+            f"A limit low enough to catch it is one that noise alone exceeds once in "
+            f"{once_in:,.0f} epochs of a site."
         )
     return out
 
@@ -314,14 +314,14 @@ def two_key_text(ev: object, sequences: list) -> list[str]:
     index = {src: i for i, src in enumerate(ev.sequences)}  # type: ignore[attr-defined]
     by_source = {q.source: q for q in sequences}
     earlier = later = same = 0
-    late_names = []
+    late_sources = []
     for j, src in enumerate(ev.collapsing):  # type: ignore[attr-defined]
         a, b = two.lead_alarm[j], disp.lead_alarm[j]
         if a is not None and (b is None or a > b):
             earlier += 1
         elif b is not None and (a is None or a < b):
             later += 1
-            late_names.append(Path(src).stem)
+            late_sources.append(src)
         else:
             same += 1
     n = len(ev.collapsing)  # type: ignore[attr-defined]
@@ -330,13 +330,13 @@ def two_key_text(ev: object, sequences: list) -> list[str]:
         f"- First alarm (WARNING or CRITICAL), two keys against the displacement alarm at "
         f"its false-alarm rate: earlier on {earlier}, the same epoch on {same}, later on "
         f"{later} of {n} collapsing sequences"
-        + (f" ({', '.join(late_names)})" if late_names else "")
+        + (f" ({', '.join(Path(src).stem for src in late_sources)})" if late_sources else "")
         + f"; quiet epochs alarmed {100 * two.quiet_false_alarm:.2f} % against "
         f"{100 * disp.quiet_false_alarm:.2f} %. Never later: "
         f"**{'met' if never_later else 'not met'}**"
         f"; earlier on a quarter: **{'met' if earlier >= n / 4 else 'not met'}**.",
     ]
-    lines += [f"  {why}" for why in late_reasons(ev, late_names, by_source)]
+    lines += [f"  {why}" for why in late_reasons(ev, late_sources, by_source)]
     crown_ok, crown_total = 0, 0
     for src in ev.collapsing:  # type: ignore[attr-defined]
         seq = by_source[src]
