@@ -139,7 +139,7 @@ def connect(scheduler: str, jobs: int) -> Iterator[Any]:
     with _quiet_distributed():
         try:
             client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT, set_as_default=False)
-        except (OSError, TimeoutError, asyncio.TimeoutError, ValueError) as exc:
+        except (*_UNREACHABLE, ValueError) as exc:
             raise SchedulerLost(f"cannot reach the dask scheduler at {scheduler}: {exc}") from None
         try:
             yield client

@@ -96,13 +96,12 @@ def _spread(ms: list[float]) -> str:
 def main() -> None:
     sys.path.insert(0, str(ROOT / "scripts"))
     # The evaluation's own campaign and scoring steps.
-    from evaluate import derived_files, scored, simulated
+    from evaluate import scored, simulated, untracked_files
 
     from gprwarn.learn.inputs import INPUT_VERSION
     from gprwarn.learn.model import FALSE_ALARM_TARGET, save_learned_model, train
     from gprwarn.learn.rule import default_model_path
     from synth.campaign import plan
-    from synth.untracked import without_identities
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaign", type=Path, default=ROOT / "build" / "campaigns" / "train")
@@ -144,11 +143,10 @@ def main() -> None:
     files = [str(args.campaign / f"{s.name}.nc") for s in specs]
     target = FALSE_ALARM_TARGET
     if args.untracked:
-        files = derived_files(
+        files = untracked_files(
             args.campaign,
             args.campaign.parent / f"{args.campaign.name}-untracked",
             TRAIN_UNTRACKED_SEED,
-            without_identities,
         )
         target = UNTRACKED_FALSE_ALARM_TARGET
     sequences = scored(files, args.jobs, args.scheduler)

@@ -460,7 +460,7 @@ def forecast_text(test: dict, train: dict | None) -> list[str]:
     return lines
 
 
-def derived_files(
+def _derived_files(
     campaign: Path, out: Path, seed: int, change: Callable[[Survey, int], Survey]
 ) -> list[str]:
     """The campaign's files changed by ``change``, written once into ``out``.
@@ -486,14 +486,14 @@ def frame_error_files(campaign: Path, out: Path) -> list[str]:
     """The campaign's files with survey-frame errors (synth.frame), written once into ``out``."""
     from synth.frame import with_frame_errors
 
-    return derived_files(campaign, out, FRAME_SEED, lambda s, seed: with_frame_errors(s, seed)[0])
+    return _derived_files(campaign, out, FRAME_SEED, lambda s, seed: with_frame_errors(s, seed)[0])
 
 
-def untracked_files(campaign: Path, out: Path) -> list[str]:
+def untracked_files(campaign: Path, out: Path, seed: int = UNTRACKED_SEED) -> list[str]:
     """The campaign's files without block identities (synth.untracked), written into ``out``."""
     from synth.untracked import without_identities
 
-    return derived_files(campaign, out, UNTRACKED_SEED, without_identities)
+    return _derived_files(campaign, out, seed, without_identities)
 
 
 def untracked_scores(model: object, sequences: list) -> dict[str, object]:
