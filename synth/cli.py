@@ -75,15 +75,16 @@ def _on_terminal() -> bool:
 @click.option(
     "--damage-threshold",
     type=click.FloatRange(0, 1, max_open=True),
-    default=None,
-    help="Blast damage for bonds loaded beyond this share of their strength "
-    "(default: the run configuration's, 0.5).",
+    default=RunConfig.damage_threshold,
+    show_default=True,
+    help="Blast damage for bonds loaded beyond this share of their strength.",
 )
 @click.option(
     "--damage-rate",
     type=click.FloatRange(min=0),
-    default=None,
-    help="Damage per blast of a bond loaded to its strength (default 0.5).",
+    default=RunConfig.damage_rate,
+    show_default=True,
+    help="Damage per blast of a bond loaded to its strength.",
 )
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True)
 def blast(
@@ -100,8 +101,8 @@ def blast(
     physics: str,
     untracked: bool,
     lattice: str,
-    damage_threshold: float | None,
-    damage_rate: float | None,
+    damage_threshold: float,
+    damage_rate: float,
     out: Path,
 ) -> None:
     """Simulate a blast sequence (or a quiet site) and write it as a survey file."""
@@ -113,12 +114,12 @@ def blast(
     if particle_radius is not None:
         scene = scene.with_(particle_radius=particle_radius)
     config = RunConfig(
-        blasts=blasts, pulse=Pulse(peak=peak_pressure, calibration=calibration), seed=seed
+        blasts=blasts,
+        pulse=Pulse(peak=peak_pressure, calibration=calibration),
+        seed=seed,
+        damage_threshold=damage_threshold,
+        damage_rate=damage_rate,
     )
-    if damage_threshold is not None:
-        config = dataclasses.replace(config, damage_threshold=damage_threshold)
-    if damage_rate is not None:
-        config = dataclasses.replace(config, damage_rate=damage_rate)
     scene, config = with_physics(physics, scene, config)
     bar_state: dict[str, object] = {}
 
