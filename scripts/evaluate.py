@@ -751,7 +751,7 @@ def default_preset_section(
 ) -> list[str]:
     """The shipped warning on the same sites simulated at the study's resolution."""
     from gprwarn.learn import evaluate as ev
-    from synth.campaign import PRESET_RANGES, plan
+    from synth.campaign import PRESET_RANGES, RANGES, plan
 
     specs = plan(**DEFAULT_PRESET_CAMPAIGN)  # type: ignore[arg-type]
     simulated(specs, directory, jobs, scheduler)
@@ -762,6 +762,7 @@ def default_preset_section(
     more_damaged = two.damaged_critical > coarse_two.damaged_critical
     fewer_imminent = two.imminent_critical < coarse_two.imminent_critical
     low, high, _ = PRESET_RANGES["default"]["particle_radius"]
+    c_low, c_high, _ = RANGES["particle_radius"]
     k_low, k_high, _ = PRESET_RANGES["default"]["k0"]
     return [
         "## At the study's resolution: the same sites, default preset",
@@ -771,7 +772,7 @@ def default_preset_section(
         f"{len(result.sequences)} sequences, {len(result.collapsing)} of them collapsing, "
         f"{len(result.quiet)} quiet ({two.quiet_epochs} quiet epochs). Disks of "
         f"{low:g}-{high:g} m about the default preset's 0.625 m, where the held-out campaign's "
-        f"are 1.15-1.45 m, and K0 drawn from {k_low:g}-{k_high:g} where the held-out "
+        f"are {c_low:g}-{c_high:g} m, and K0 drawn from {k_low:g}-{k_high:g} where the held-out "
         "campaign keeps 1.5; every other parameter of a blast sequence is the held-out "
         "campaign's sequence of the same name (same seed and index). The model and every "
         "threshold are the shipped ones, trained and set on the coarse training campaign; "

@@ -18,8 +18,11 @@ joint_spacing      4.0 - 6.0 m          the study's 5 m mosaic, +-20 %
 dip_1              40 - 60 deg          the study's 50 deg set, +-10 deg
 dip_2              90 - 110 deg         the study's 100 deg set, +-10 deg
 cover              12 - 20 m            the study's 16 m crown depth, +-25 %
-particle_radius    1.15 - 1.45 m        around the coarse preset (1.25 m): the resolution
-                                        a 2-core campaign can afford
+particle_radius    0.60 - 1.45 m        from the study's resolution (0.625 m), where roofs
+                                        sag block by block over several blasts, to the
+                                        coarse preset's (1.25 m), where two or three disks
+                                        make a block's thickness and roofs fall in metres
+                                        at once: both failure modes in one campaign
 noise              0.005 - 0.05 m       GPR centroid uncertainty, log-uniform
 missing            0 - 0.08             fraction of blocks the survey fails to detect
 =================  ===================  ==================================================
@@ -28,10 +31,8 @@ A campaign of the ``default`` preset (:data:`PRESET_RANGES`, ``--preset default`
 draws the same parameters but for two: ``particle_radius`` 0.55 - 0.70 m, around
 the study's resolution (0.625 m), where a block holds four times the disks it
 holds at the coarse preset; and ``k0`` 1.0 - 2.0, the default 1.5 +- 0.5, which
-decides whether the roof is clamped or lets its wedges go. At 3-4 core-minutes a
-20-blast sequence it is a cluster's campaign (docs/CLUSTER.md). The
-coarse preset keeps K0 at the scene's 1.5 and draws nothing more, so its
-campaigns are the sequences they were before presets existed.
+decides whether the roof is clamped or lets its wedges go. The coarse preset keeps
+K0 at the scene's 1.5 and draws nothing more.
 
 Held-out parameter values: every range is cut into :data:`BINS` equal bins; a
 ``train`` campaign draws each parameter from the even bins, a ``test`` campaign
@@ -58,7 +59,7 @@ import numpy as np
 
 from synth.options import physics_option
 from synth.scene import DEFAULT_K0
-from synth.stages import PHYSICS
+from synth.stages import DEFAULT_PHYSICS, PHYSICS
 
 if TYPE_CHECKING:
     from gprwarn.survey import Survey
@@ -72,7 +73,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "dip_1": (40.0, 60.0, False),
     "dip_2": (90.0, 110.0, False),
     "cover": (12.0, 20.0, False),
-    "particle_radius": (1.15, 1.45, False),
+    "particle_radius": (0.6, 1.45, False),
     "noise": (0.005, 0.05, True),
     "missing": (0.0, 0.08, False),
 }
@@ -163,7 +164,7 @@ def plan(
     quiet_epochs: int | None = None,
     split: str = "train",
     preset: str = "coarse",
-    physics: str = "rigid",
+    physics: str = DEFAULT_PHYSICS,
 ) -> list[SequenceSpec]:
     """The specs of a campaign's sequences, deterministic in ``seed`` and ``split``.
 
@@ -231,7 +232,7 @@ def scene_and_config(spec: SequenceSpec) -> tuple[Scene, RunConfig]:
     """The scene and run configuration one sequence is simulated with."""
     from synth.blast import STUDY_PEAK_PRESSURE, Pulse
     from synth.scene import JointSet, preset
-    from synth.stages import DEFAULT_CALIBRATION, RunConfig, with_physics
+    from synth.stages import RunConfig, with_physics
 
     scene = preset(spec.preset).with_(
         particle_radius=spec.particle_radius,
@@ -244,7 +245,8 @@ def scene_and_config(spec: SequenceSpec) -> tuple[Scene, RunConfig]:
     )
     config = RunConfig(
         blasts=spec.blasts,
-        pulse=Pulse(peak=STUDY_PEAK_PRESSURE * spec.peak_factor, calibration=DEFAULT_CALIBRATION),
+        # The physics sets its own calibration (synth.stages.PHYSICS).
+        pulse=Pulse(peak=STUDY_PEAK_PRESSURE * spec.peak_factor),
         seed=spec.seed,
     )
     return with_physics(spec.physics, scene, config)

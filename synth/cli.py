@@ -14,7 +14,7 @@ from synth.campaign import campaign
 from synth.integrator import SimulationError
 from synth.options import physics_option
 from synth.scene import LATTICES, PRESETS, preset
-from synth.stages import DEFAULT_CALIBRATION, Epoch, RunConfig, with_physics
+from synth.stages import Epoch, RunConfig, with_physics
 
 
 @click.group()
@@ -49,9 +49,9 @@ def _on_terminal() -> bool:
 @click.option(
     "--calibration",
     type=click.FloatRange(min=0),
-    default=DEFAULT_CALIBRATION,
-    show_default=True,
-    help="Factor on the peak pressure for our model (docs/SIMULATOR.md).",
+    default=None,
+    help="Factor on the peak pressure for our model; default the physics' own "
+    "(docs/SIMULATOR.md).",
 )
 @click.option("--noise", type=click.FloatRange(min=0), default=0.02, show_default=True)
 @click.option("--missing", type=click.FloatRange(0, 1, max_open=True), default=0.0)
@@ -67,24 +67,23 @@ def _on_terminal() -> bool:
 @click.option(
     "--lattice",
     type=click.Choice(LATTICES),
-    default="rows",
-    show_default=True,
+    default=None,
     help="How the hexagonal packing lies: rows along x, or turned 90 degrees (columns), "
-    "whose roof can yield under its horizontal stress (docs/SIMULATOR.md).",
+    "whose roof can yield under its horizontal stress; default the physics' own "
+    "(docs/SIMULATOR.md).",
 )
 @click.option(
     "--damage-threshold",
     type=click.FloatRange(0, 1, max_open=True),
-    default=RunConfig.damage_threshold,
-    show_default=True,
-    help="Blast damage for bonds loaded beyond this share of their strength.",
+    default=None,
+    help="Blast damage for bonds loaded beyond this share of their strength; default "
+    "the physics' own.",
 )
 @click.option(
     "--damage-rate",
     type=click.FloatRange(min=0),
-    default=RunConfig.damage_rate,
-    show_default=True,
-    help="Damage per blast of a bond loaded to its strength.",
+    default=None,
+    help="Damage per blast of a bond loaded to its strength; default the physics' own.",
 )
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True)
 def blast(
@@ -93,16 +92,16 @@ def blast(
     epochs: int | None,
     seed: int,
     peak_pressure: float,
-    calibration: float,
+    calibration: float | None,
     noise: float,
     missing: float,
     particle_radius: float | None,
     site_id: str,
     physics: str,
     untracked: bool,
-    lattice: str,
-    damage_threshold: float,
-    damage_rate: float,
+    lattice: str | None,
+    damage_threshold: float | None,
+    damage_rate: float | None,
     out: Path,
 ) -> None:
     """Simulate a blast sequence (or a quiet site) and write it as a survey file."""
@@ -110,17 +109,23 @@ def blast(
 
     if epochs is not None and blasts != 0:
         raise click.UsageError("--epochs is only for a quiet site (--blasts 0)")
-    scene = preset(preset_name).with_(lattice=lattice)
+    scene = preset(preset_name)
     if particle_radius is not None:
         scene = scene.with_(particle_radius=particle_radius)
-    config = RunConfig(
-        blasts=blasts,
-        pulse=Pulse(peak=peak_pressure, calibration=calibration),
-        seed=seed,
-        damage_threshold=damage_threshold,
-        damage_rate=damage_rate,
-    )
+    config = RunConfig(blasts=blasts, pulse=Pulse(peak=peak_pressure), seed=seed)
     scene, config = with_physics(physics, scene, config)
+    # What the command line says overrides the physics' own settings.
+    if lattice is not None:
+        scene = scene.with_(lattice=lattice)
+    if calibration is not None:
+        config = dataclasses.replace(
+            config, pulse=dataclasses.replace(config.pulse, calibration=calibration)
+        )
+    overrides = {"damage_threshold": damage_threshold, "damage_rate": damage_rate}
+    config = dataclasses.replace(
+        config,
+        **{k: v for k, v in overrides.items() if v is not None},  # type: ignore[arg-type]
+    )
     bar_state: dict[str, object] = {}
 
     def progress(k: int, fraction: float) -> None:

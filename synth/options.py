@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import click
 
-from synth.stages import PHYSICS
+from synth.stages import DEFAULT_PHYSICS, PHYSICS
 
 #: ``--physics``: which of :data:`synth.stages.PHYSICS` a simulation runs.
 physics_option = click.option(
     "--physics",
     type=click.Choice(sorted(PHYSICS)),
-    default="rigid",
+    default=DEFAULT_PHYSICS,
     show_default=True,
-    help="rigid: the shipped model; parallel-bond: bonds with a moment, rolling "
-    "resistance, settle phases ending on their tolerance (docs/SIMULATOR.md).",
+    help="parallel-bond: bonds with a moment, rolling resistance, settle phases ending "
+    "on their tolerance, the turned lattice, calibrated on the study's Table 5; rigid: "
+    "the first model, kept for comparison (docs/SIMULATOR.md).",
 )

@@ -20,7 +20,8 @@ from synth.integrator import Model, SleepPolicy
 from synth.lattice import Packing, build_packing
 from synth.scene import Scene
 
-#: Calibration of the study's peak load for our bonded-disk rock (docs/SIMULATOR.md).
+#: Calibration of the study's peak load for the rigid physics (docs/SIMULATOR.md);
+#: each physics carries its own (:attr:`Physics.calibration`).
 DEFAULT_CALIBRATION = 0.009
 
 
@@ -83,31 +84,65 @@ class RunConfig:
     damage_softening: float = 0.0
 
 
-#: The physics of a simulation: ``rigid`` (the shipped default: bonds without a moment,
-#: spin decay for rubble, damped falls, settle phases capped at 2 s) or
-#: ``parallel-bond`` (bonds with a moment, rolling resistance, undamped free flight,
-#: damaged rock softer, settle phases ending on their tolerance). docs/SIMULATOR.md.
-PHYSICS: dict[str, tuple[dict[str, object], dict[str, object]]] = {
-    "rigid": ({}, {}),
-    "parallel-bond": (
-        {"bond_radius": 1.0, "rolling_friction": 0.1},
-        {
+@dataclass(frozen=True)
+class Physics:
+    """A named, calibrated model of the rock: what it changes in a scene and a run.
+
+    Parameters
+    ----------
+    scene
+        :class:`~synth.scene.Scene` fields it sets.
+    run
+        :class:`RunConfig` fields it sets.
+    calibration
+        Its factor on the study's peak load (``Pulse.calibration``), found
+        against the study's Table 5 for this model (docs/SIMULATOR.md).
+    """
+
+    scene: dict[str, object]
+    run: dict[str, object]
+    calibration: float
+
+
+#: The physics of a simulation (docs/SIMULATOR.md). ``parallel-bond``, the default:
+#: bonds with a moment, rolling resistance, undamped free flight, damaged rock
+#: softer, settle phases ending on their tolerance, on the turned lattice whose roof
+#: can yield, with the damage rule and calibration that follow the study's Table 5.
+#: ``rigid``: the first model (bonds without a moment, spin decay for rubble, damped
+#: falls, 2 s settle caps, rows lattice), kept as what the default is measured against.
+PHYSICS: dict[str, Physics] = {
+    "rigid": Physics(scene={"lattice": "rows"}, run={}, calibration=DEFAULT_CALIBRATION),
+    "parallel-bond": Physics(
+        scene={"bond_radius": 1.0, "rolling_friction": 0.1, "lattice": "columns"},
+        run={
             "spin_damping": 0.0,
             "undamped_flight": True,
             "damage_softening": 1.0,
             "settle_cap": 10.0,
+            "damage_threshold": 0.3,
+            "damage_rate": 0.15,
         },
+        calibration=0.0055,
     ),
 }
 
+#: The physics the commands and campaigns use unless told otherwise.
+DEFAULT_PHYSICS = "parallel-bond"
+
 
 def with_physics(name: str, scene: Scene, config: RunConfig) -> tuple[Scene, RunConfig]:
-    """The scene and run configuration with the named physics (:data:`PHYSICS`)."""
+    """The scene and run configuration with the named physics (:data:`PHYSICS`).
+
+    The physics' calibration replaces ``config.pulse.calibration``; set another one
+    after this call to override it.
+    """
     try:
-        scene_changes, run_changes = PHYSICS[name]
+        physics = PHYSICS[name]
     except KeyError:
         raise ValueError(f"unknown physics {name!r}; choose one of {sorted(PHYSICS)}") from None
-    return scene.with_(**scene_changes), replace(config, **run_changes)  # type: ignore[arg-type]
+    pulse = replace(config.pulse, calibration=physics.calibration)
+    config = replace(config, pulse=pulse, **physics.run)  # type: ignore[arg-type]
+    return scene.with_(**physics.scene), config
 
 
 @dataclass

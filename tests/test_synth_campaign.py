@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from synth import campaign as cp
+from synth.blast import STUDY_PEAK_PRESSURE
 from synth.scene import preset
 from synth.stages import PHYSICS, RunConfig
 
@@ -89,7 +90,7 @@ def test_the_default_preset_draws_its_radius_and_k0_and_shares_the_rest(split):
     shared = [n for n in shared if n not in ("particle_radius", "k0", "preset", "physics")]
     for a, b in zip(coarse, fine, strict=True):
         assert [getattr(a, n) for n in shared] == [getattr(b, n) for n in shared]
-        assert a.k0 == preset("coarse").lateral_stress_ratio and a.physics == "rigid"
+        assert a.k0 == preset("coarse").lateral_stress_ratio and a.physics == b.physics
 
 
 def test_site_ids_are_unique_across_presets_and_physics():
@@ -101,8 +102,10 @@ def test_site_ids_are_unique_across_presets_and_physics():
     ids = [s.site_id for specs in plans for s in specs]
     assert len(set(ids)) == len(ids)
     # The coarse rigid campaigns keep the ids their files already carry.
-    spec = cp.plan(1, seed=3)[0]
+    spec = cp.plan(1, seed=3, physics="rigid")[0]
     assert spec.site_id == f"campaign-train-seq0000-{spec.seed}"
+    spec = cp.plan(1, seed=3)[0]
+    assert spec.site_id == f"campaign-parallel-bond-train-seq0000-{spec.seed}"
 
 
 def test_a_spec_is_simulated_with_its_preset_k0_and_physics():
@@ -112,10 +115,14 @@ def test_a_spec_is_simulated_with_its_preset_k0_and_physics():
     assert scene.lateral_stress_ratio == spec.k0
     assert scene.cover == spec.cover
     assert [j.dip_deg for j in scene.joint_sets] == [spec.dip_1, spec.dip_2]
-    scene_changes, run_changes = PHYSICS["parallel-bond"]
-    assert all(getattr(scene, k) == v for k, v in scene_changes.items())
-    assert all(getattr(config, k) == v for k, v in run_changes.items())
-    rigid = cp.plan(1, seed=2)[0]
+    physics = PHYSICS["parallel-bond"]
+    assert all(getattr(scene, k) == v for k, v in physics.scene.items())
+    assert all(getattr(config, k) == v for k, v in physics.run.items())
+    assert config.pulse.calibration == physics.calibration
+    assert config.pulse.applied_peak == pytest.approx(
+        STUDY_PEAK_PRESSURE * spec.peak_factor * physics.calibration
+    )
+    rigid = cp.plan(1, seed=2, physics="rigid")[0]
     scene, config = cp.scene_and_config(rigid)
     assert scene == preset("coarse").with_(
         particle_radius=rigid.particle_radius,
@@ -187,11 +194,12 @@ def test_command(tmp_path, fake_simulator):
 
 def test_a_directory_holds_one_plan(tmp_path, fake_simulator):
     calls, _fail = fake_simulator
-    specs = cp.plan(3, seed=0, blasts=2, quiet_fraction=0.0)
+    # Rigid: the physics of the manifests written before presets and physics existed.
+    specs = cp.plan(3, seed=0, blasts=2, quiet_fraction=0.0, physics="rigid")
     cp.run_campaign(specs, tmp_path)
     manifest = (tmp_path / "campaign.json").read_bytes()
     calls.clear()
-    other = cp.plan(3, seed=0, blasts=2, quiet_fraction=0.0, preset="default")
+    other = cp.plan(3, seed=0, blasts=2, quiet_fraction=0.0, preset="default", physics="rigid")
     planned = r"campaign.json: seq0000 was planned with .*preset = 'coarse' \(this run: 'def"
     with pytest.raises(cp.CampaignMismatch, match=planned):
         cp.run_campaign(other, tmp_path)

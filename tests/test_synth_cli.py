@@ -9,6 +9,8 @@ from click.testing import CliRunner
 
 from gprwarn.survey import read_survey
 from synth.cli import main
+from synth.integrator import SimulationError
+from synth.stages import RunConfig
 
 
 def test_quiet_site_writes_noise_only_epochs(tmp_path):
@@ -117,6 +119,34 @@ def test_progress_bar_only_on_a_terminal(tmp_path, monkeypatch, tty):
     assert result.exit_code == 1
     assert (seen["progress"] is not None) == tty
     assert ("\r" in result.stderr) == tty
+
+
+def test_the_physics_sets_its_calibration_and_lattice_and_options_override_them(
+    tmp_path, monkeypatch
+):
+    import synth.run
+    from synth.stages import PHYSICS
+
+    seen = []
+
+    def record(scene, config, **kwargs):
+        seen.append((scene, config))
+        raise SimulationError("stop here")
+
+    monkeypatch.setattr(synth.run, "simulate", record)
+    args = ["blast", "--preset", "coarse", "--blasts", "1", "--out", str(tmp_path / "x.nc")]
+    CliRunner().invoke(main, args)
+    overrides = ["--lattice", "columns", "--calibration", "0.007", "--damage-rate", "0.2"]
+    CliRunner().invoke(main, [*args, "--physics", "rigid", *overrides])
+    (pb_scene, pb_config), (rigid_scene, rigid_config) = seen
+    default = PHYSICS["parallel-bond"]
+    assert pb_scene.lattice == "columns" and pb_scene.bond_radius == 1.0
+    assert pb_config.pulse.calibration == default.calibration == 0.0055
+    assert (pb_config.damage_threshold, pb_config.damage_rate) == (0.3, 0.15)
+    assert rigid_scene.lattice == "columns" and rigid_scene.bond_radius == 0.0
+    assert rigid_config.pulse.calibration == 0.007 and rigid_config.damage_rate == 0.2
+    assert rigid_config.damage_threshold == RunConfig().damage_threshold
+    assert not (tmp_path / "x.nc").exists()
 
 
 def test_physics_option_reaches_the_scene_and_the_file(tmp_path, monkeypatch):
