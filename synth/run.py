@@ -66,6 +66,9 @@ def simulate(
         "synth_k0": float(scene.lateral_stress_ratio),
         "synth_bond_radius": float(scene.bond_radius),
         "synth_rolling_friction": float(scene.rolling_friction),
+        "synth_lattice": scene.lattice,
+        "synth_damage_threshold": float(config.damage_threshold),
+        "synth_damage_rate": float(config.damage_rate),
         "synth_seed": int(config.seed),
         "synth_blasts": int(config.blasts),
     }

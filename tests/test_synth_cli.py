@@ -169,4 +169,5 @@ def test_physics_option_reaches_the_scene_and_the_file(tmp_path, monkeypatch):
     attrs = read_survey(out).attrs
     assert attrs["synth_bond_radius"] == 1.0
     assert attrs["synth_rolling_friction"] == seen["scene"].rolling_friction
+    assert attrs["synth_lattice"] == "columns" and attrs["synth_damage_rate"] == 0.15
     assert "settled in" in result.output
