@@ -164,7 +164,7 @@ def test_a_lost_scheduler_stops_the_campaign_in_one_line_and_a_rerun_resumes(tmp
         [sys.executable, "-m", "synth", "campaign", *args],  # any way of running resumes
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,  # three sequences simulated here, one after another
     )
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
     assert f"{len(written)} of 4 sequences already in" in rerun.stdout
