@@ -604,24 +604,18 @@ def untracked_section(
         "",
         *untracked_text(tracked, scores, seconds),
         "",
-        "Not blind to what was looked at. The previous version of this page gave the "
-        "untracked sites 1 of 696 quiet epochs alarmed (`quiet0010`, epoch 6: a hole "
-        "grown 3.1 % beyond a band of +-0.33 %, with 4 of its 42 ring blocks undetected) "
-        "and 91.1 % of the collapse-imminent epochs CRITICAL, with a model file that this "
-        "script did not rebuild from a clean machine: its training copies had been made "
-        "by an earlier state of the code and kept in `build/`. Rebuilt from freshly made "
-        "copies, the same code gave 0 of 696 and 91.1 %. The band of an untracked site "
-        "then depended on the order in which its reference file dealt the blocks into "
-        "slots (the noise draws followed the slots); it now follows the blocks "
-        "(`gprwarn.noise.estimate_untracked_band`), and the model rebuilt with it gives "
-        "the figures above. A wider band for epochs that lost ring blocks (the hole's "
-        "lower edge widened by the spread that losing as many blocks at random gives) was "
-        "tried as well: on the training campaign it removed no false alarm and cost 1.2 "
-        "points of detection (95.6 % to 94.4 %, in-sample), so it was not kept; held out "
-        "it had given 87.0 %. Earlier, a gate opening on the shrinking edge only had left "
-        "no quiet epoch alarmed and given CRITICAL to 85.4 % (collapsing rings grow the "
-        "death too). So the figures move by about a point and one quiet epoch with the "
-        "band's random draws: the detection target is met at its margin.",
+        "Not blind to what was looked at. On the campaigns of the rigid simulator "
+        "(before the twelfth session) this section was looked at several times: 91.1 % "
+        "of the collapse-imminent epochs CRITICAL and 0 of 696 quiet epochs alarmed with "
+        "the band dealt in slot order, 90.2 % with it in coordinate order (a correctness "
+        "fix, `gprwarn.noise.estimate_untracked_band`), 87.0 % with a wider band for "
+        "epochs that lost ring blocks (decided against on the training campaign, where it "
+        "removed no false alarm and cost 1.2 points of detection in-sample), 85.4 % with "
+        "a gate on the shrinking edge alone. The figures above are the first on the "
+        "campaigns of the default (parallel-bond) simulator, with the untracked model "
+        "retrained on its training campaign and nothing changed for them; on the rigid "
+        "simulator's campaigns they moved by about a point and one quiet epoch with the "
+        "band's random draws.",
     ]
 
 
@@ -775,12 +769,13 @@ def default_preset_section(
         f"are {c_low:g}-{c_high:g} m, and K0 drawn from {k_low:g}-{k_high:g} where the held-out "
         "campaign keeps 1.5; every other parameter of a blast sequence is the held-out "
         "campaign's sequence of the same name (same seed and index). The model and every "
-        "threshold are the shipped ones, trained and set on the coarse training campaign; "
+        "threshold are the shipped ones, trained and set on the training campaign (disks "
+        f"of {c_low:g}-{c_high:g} m, K0 1.5); "
         "the baselines' thresholds are set on these quiet sequences, as above. At this "
-        "resolution most roofs sag over several surveys before they go (the crowns of these "
-        "sequences are in `truth_crown_displacement`; docs/CLUSTER.md lists those of four "
-        "20-blast ones), which the "
-        "coarse campaigns seldom give. Against #14's targets:",
+        "resolution a roof more often gives a block of a few decimetres a survey or more "
+        "before it collapses, which coarser disks seldom do (docs/SIMULATOR.md, "
+        '"Campaign sequences"; the crowns are in `truth_crown_displacement`). '
+        "Against #14's targets:",
         "",
         *two_key_text(result, sequences),
         "",
@@ -792,11 +787,10 @@ def default_preset_section(
         f"{100 * coarse_two.damaged_critical:.1f} % against {100 * two.damaged_critical:.1f} %, "
         f"mean lead to the first CRITICAL {_fmt(coarse_two.mean_lead('critical'))} against "
         f"{_fmt(two.mean_lead('critical'))} epochs. Where roofs sag, red comes "
-        f"{'earlier' if earlier else 'no earlier'}, and the shipped model, never trained on "
-        f"such sequences, escalates {'more' if more_damaged else 'no more'} damaged rock and "
-        f"gives CRITICAL to {'fewer' if fewer_imminent else 'no fewer'} imminent epochs: "
-        "a training campaign at this resolution (about 2.7 hours of this "
-        "2-core machine, docs/CLUSTER.md) is the next step, not run here. Only "
+        f"{'earlier' if earlier else 'no earlier'}, and the shipped model, trained on disks "
+        "of this size only in its finest bin and at K0 1.5 alone, escalates "
+        f"{'more' if more_damaged else 'no more'} damaged rock and "
+        f"gives CRITICAL to {'fewer' if fewer_imminent else 'no fewer'} imminent epochs. Only "
         f"{two.quiet_epochs} quiet epochs: one false alarm would be "
         f"{100 / max(two.quiet_epochs, 1):.2f} %.",
         "",
