@@ -72,10 +72,22 @@ def test_quiet_site_needs_zero_blasts():
 
 
 @pytest.mark.slow
-def test_default_sequence_has_the_studys_shape():
-    s = simulate(preset("default"), RunConfig(blasts=20), noise=0.0)
-    checks = study_trend(s.truth["truth_crown_displacement"])
+def test_default_sequence_follows_the_studys_table_5():
+    # Issue #16's targets for the default preset and physics: the crown within a factor
+    # of 2 of the study's after every blast 5-20, the opening open at blast 20 (crown
+    # under 30 % of its height), the study's trend, every settle phase on its tolerance.
+    from synth.stages import DEFAULT_PHYSICS, with_physics
+
+    scene, config = with_physics(DEFAULT_PHYSICS, preset("default"), RunConfig(blasts=20))
+    settled = []
+    s = simulate(scene, config, noise=0.0, on_epoch=lambda e: settled.append(e.settled))
+    crown = np.asarray(s.truth["truth_crown_displacement"])
+    ratio = crown[5:] / np.asarray(STUDY_CROWN)[5:]
+    assert np.all((ratio >= 0.5) & (ratio <= 2.0)), np.round(ratio, 2)
+    assert crown[-1] < 0.3 * scene.opening_height
+    checks = study_trend(crown)
     assert all(checks.values()), checks
+    assert all(settled)
 
 
 @pytest.mark.slow
