@@ -470,7 +470,8 @@ def run_campaign_or_exit(
     """:func:`run_campaign` for a command: a cluster's trouble is one line on stderr and an exit.
 
     Exit 2 when the output directory holds another plan or a scheduler is
-    asked for without dask.distributed installed, 1 when the scheduler is
+    asked for without dask.distributed installed or the directory cannot be
+    written, 1 when the scheduler is
     unreachable or went away (the files written are whole; a rerun resumes).
     """
     from gprwarn.exceptions import DistributedMissing, SchedulerLost
@@ -479,6 +480,11 @@ def run_campaign_or_exit(
         return run_campaign(specs, out_dir, jobs=jobs, scheduler=scheduler, on_done=on_done)
     except (CampaignMismatch, DistributedMissing) as exc:
         sys.stderr.write(f"Error: {exc}\n")
+        raise SystemExit(2) from None
+    except OSError as exc:
+        # The sequences' own failures are caught one by one; what reaches here is the
+        # directory or its manifest, before any sequence was simulated.
+        sys.stderr.write(f"Error: {out_dir}: cannot write the campaign there ({exc})\n")
         raise SystemExit(2) from None
     except CampaignStopped as exc:
         sys.stderr.write(f"Error: {exc}; the sequences written are whole, a rerun resumes\n")

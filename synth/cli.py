@@ -13,8 +13,8 @@ from synth.blast import STUDY_PEAK_PRESSURE, Pulse
 from synth.campaign import campaign
 from synth.integrator import SimulationError
 from synth.options import physics_option
-from synth.scene import LATTICES, PRESETS, preset
-from synth.stages import Epoch, RunConfig, with_physics
+from synth.scene import LATTICES, PRESETS, Scene, preset
+from synth.stages import DEFAULT_PHYSICS, PHYSICS, Epoch, RunConfig, with_physics
 
 
 @click.group()
@@ -24,13 +24,55 @@ def main() -> None:
     """The synth discrete element simulator of a blast-loaded tunnel."""
 
 
+def _physics_own(name: str) -> str:
+    """Help text: each physics' own value of a scene or run setting (``PHYSICS``)."""
+    scene, run = Scene(), RunConfig()
+    values = []
+    for key, physics in sorted(PHYSICS.items(), key=lambda item: item[0] != DEFAULT_PHYSICS):
+        if name == "calibration":
+            value: object = physics.calibration
+        elif hasattr(scene, name):
+            value = physics.scene.get(name, getattr(scene, name))
+        else:
+            value = physics.run.get(name, getattr(run, name))
+        values.append(f"{key} {value}")
+    return "default the physics' own: " + ", ".join(values)
+
+
+def _writable_or_exit(out: Path) -> None:
+    """Refuse, in one line and before any simulation, an ``--out`` that cannot be written.
+
+    Its missing directories are made (as writing would make them); a probe file in
+    the directory, removed at once, finds what permission bits alone do not (a
+    read-only or pseudo file system, a path through a file).
+    """
+    import tempfile
+
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out.parent):
+            pass
+    except OSError as exc:
+        blocking = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
+        why = f"{blocking} is not a directory" if blocking else exc.strerror or str(exc)
+        error = click.ClickException(f"--out {out}: cannot write there ({why})")
+        error.exit_code = 2
+        raise error from None
+
+
 def _on_terminal() -> bool:
     """Whether standard error is a terminal (where a progress bar belongs)."""
     return sys.stderr.isatty()
 
 
 @main.command()
-@click.option("--preset", "preset_name", type=click.Choice(sorted(PRESETS)), default="default")
+@click.option(
+    "--preset",
+    "preset_name",
+    type=click.Choice(sorted(PRESETS)),
+    default="default",
+    show_default=True,
+)
 @click.option("--blasts", type=click.IntRange(min=0), default=20, show_default=True)
 @click.option(
     "--epochs",
@@ -50,12 +92,29 @@ def _on_terminal() -> bool:
     "--calibration",
     type=click.FloatRange(min=0),
     default=None,
-    help="Factor on the peak pressure for our model; default the physics' own "
+    help=f"Factor on the peak pressure for our model; {_physics_own('calibration')} "
     "(docs/SIMULATOR.md).",
 )
-@click.option("--noise", type=click.FloatRange(min=0), default=0.02, show_default=True)
-@click.option("--missing", type=click.FloatRange(0, 1, max_open=True), default=0.0)
-@click.option("--particle-radius", type=click.FloatRange(min=0, min_open=True), default=None)
+@click.option(
+    "--noise",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.02,
+    show_default=True,
+    help="GPR position uncertainty (m), written as position_sigma (gprwarn needs it > 0).",
+)
+@click.option(
+    "--missing",
+    type=click.FloatRange(0, 1, max_open=True),
+    default=0.0,
+    show_default=True,
+    help="Fraction of blocks the survey fails to detect, per epoch.",
+)
+@click.option(
+    "--particle-radius",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Disk radius (m); default the preset's (default 0.625, coarse 1.25).",
+)
 @click.option("--site-id", default="synth", show_default=True)
 @physics_option
 @click.option(
@@ -69,21 +128,21 @@ def _on_terminal() -> bool:
     type=click.Choice(LATTICES),
     default=None,
     help="How the hexagonal packing lies: rows along x, or turned 90 degrees (columns), "
-    "whose roof can yield under its horizontal stress; default the physics' own "
+    f"whose roof can yield under its horizontal stress; {_physics_own('lattice')} "
     "(docs/SIMULATOR.md).",
 )
 @click.option(
     "--damage-threshold",
     type=click.FloatRange(0, 1, max_open=True),
     default=None,
-    help="Blast damage for bonds loaded beyond this share of their strength; default "
-    "the physics' own.",
+    help="Blast damage for bonds loaded beyond this share of their strength; "
+    f"{_physics_own('damage_threshold')}.",
 )
 @click.option(
     "--damage-rate",
     type=click.FloatRange(min=0),
     default=None,
-    help="Damage per blast of a bond loaded to its strength; default the physics' own.",
+    help=f"Damage per blast of a bond loaded to its strength; {_physics_own('damage_rate')}.",
 )
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True)
 def blast(
@@ -109,9 +168,13 @@ def blast(
 
     if epochs is not None and blasts != 0:
         raise click.UsageError("--epochs is only for a quiet site (--blasts 0)")
+    _writable_or_exit(out)
     scene = preset(preset_name)
     if particle_radius is not None:
-        scene = scene.with_(particle_radius=particle_radius)
+        try:
+            scene = scene.with_(particle_radius=particle_radius)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--particle-radius") from None
     config = RunConfig(blasts=blasts, pulse=Pulse(peak=peak_pressure), seed=seed)
     scene, config = with_physics(physics, scene, config)
     # What the command line says overrides the physics' own settings.
@@ -172,8 +235,14 @@ def blast(
 
         # Its own stream: the shuffles never change the rock or its noise.
         survey = without_identities(survey, seed=seed)
-    write(survey, out)
-    click.echo(f"wrote {out} ({survey.n_epochs} epochs, {survey.n_blocks} blocks)")
+    # Which of the named physics made the file (its settings are in the other attributes).
+    survey.attrs["synth_physics"] = physics
+    try:
+        write(survey, out)
+    except OSError as exc:
+        raise click.ClickException(f"cannot write {out} ({exc}); nothing written") from None
+    plural = "epoch" if survey.n_epochs == 1 else "epochs"
+    click.echo(f"wrote {out} ({survey.n_epochs} {plural}, {survey.n_blocks} blocks)")
 
 
 main.add_command(campaign)

@@ -77,6 +77,9 @@ class JointProperties:
 DEFAULT_K0 = 1.5
 
 
+#: Most disks a scene may hold (about 40 times the default preset's 7,800).
+MAX_DISKS = 300_000
+
 #: How the hexagonal packing can lie (:attr:`Scene.lattice`).
 LATTICES: tuple[str, ...] = ("rows", "columns")
 
@@ -144,6 +147,16 @@ class Scene:
     def __post_init__(self) -> None:
         if self.lattice not in LATTICES:
             raise ValueError(f"lattice must be one of {', '.join(LATTICES)}, got {self.lattice!r}")
+        if not self.particle_radius > 0:
+            raise ValueError(f"particle_radius must be > 0, got {self.particle_radius!r}")
+        # A hexagonal packing holds width * height / (2 sqrt(3) r^2) disks; past a few
+        # million the arrays alone exhaust a workstation before the first step.
+        disks = self.width * self.height / (2.0 * math.sqrt(3.0) * self.particle_radius**2)
+        if disks > MAX_DISKS:
+            raise ValueError(
+                f"particle_radius {self.particle_radius:g} m would pack about {disks:.3g} disks "
+                f"into the {self.width:g} m x {self.height:g} m section (at most {MAX_DISKS:,})"
+            )
 
     @property
     def lateral_stress_ratio(self) -> float:

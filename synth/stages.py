@@ -16,7 +16,7 @@ import numpy.typing as npt
 from synth.blast import Pulse
 from synth.boundaries import apply_rollers, find_boundary, remap, replace_rollers_by_dashpots
 from synth.contacts import Bonds, ContactLaw, pair_forces
-from synth.integrator import Model, SleepPolicy
+from synth.integrator import Model, SimulationError, SleepPolicy
 from synth.lattice import Packing, build_packing
 from synth.scene import Scene
 
@@ -400,6 +400,13 @@ class Simulation:
             & (np.abs(m.px - cx) <= s.opening_width / 4)
         )
         self.boundary_blocks = np.unique(self.block_of_disk[near])
+        if not len(self.boundary_blocks):
+            # Disks larger than the zone's depth leave no centre near the opening, and
+            # a survey of this scene would have no block to measure there.
+            raise SimulationError(
+                f"no disk lies within {self.config.zone_depth:g} m of the opening: disks of "
+                f"radius {s.particle_radius:g} m are too coarse for this scene"
+            )
 
     def blast(self, progress: Callable[[float], None] | None = None) -> Epoch:
         """One blast: the pulse on the surface, the wave, then settling."""

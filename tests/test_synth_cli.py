@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,4 +171,37 @@ def test_physics_option_reaches_the_scene_and_the_file(tmp_path, monkeypatch):
     assert attrs["synth_bond_radius"] == 1.0
     assert attrs["synth_rolling_friction"] == seen["scene"].rolling_friction
     assert attrs["synth_lattice"] == "columns" and attrs["synth_damage_rate"] == 0.15
+    assert attrs["synth_physics"] == "parallel-bond"
     assert "settled in" in result.output
+
+
+@pytest.mark.parametrize("where", ["through_a_file", "proc"])
+def test_an_unwritable_out_is_refused_in_one_line_before_simulating(tmp_path, monkeypatch, where):
+    import synth.run
+
+    calls = []
+    monkeypatch.setattr(synth.run, "simulate", lambda *a, **k: calls.append(1))
+    (tmp_path / "afile").write_text("")
+    out = tmp_path / "afile" / "x.nc" if where == "through_a_file" else Path("/proc/x.nc")
+    result = CliRunner().invoke(main, ["blast", "--blasts", "1", "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith("Error: --out ") and result.output.count("\n") == 1
+    assert calls == []
+    campaign = ["campaign", "--sequences", "1", "--out", str(out.parent / "camp")]
+    done = subprocess.run(
+        [sys.executable, "-m", "synth", *campaign], capture_output=True, text=True
+    )
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.startswith("Error: ") and done.stderr.count("\n") == 1
+
+
+def test_disks_too_fine_or_too_coarse_for_the_scene_are_refused(tmp_path):
+    out = tmp_path / "x.nc"
+    args = ["blast", "--preset", "coarse", "--blasts", "0", "--epochs", "1", "--out", str(out)]
+    fine = CliRunner().invoke(main, [*args, "--particle-radius", "0.01"])
+    assert fine.exit_code == 2 and "would pack about 3.09e+07 disks" in fine.output
+    coarse = CliRunner().invoke(main, [*args, "--particle-radius", "8"])
+    assert coarse.exit_code == 1 and "too coarse for this scene" in coarse.output
+    assert "Traceback" not in coarse.output and not out.exists()
+    noise = CliRunner().invoke(main, [*args, "--noise", "0"])
+    assert noise.exit_code == 2 and "--noise" in noise.output

@@ -85,3 +85,19 @@ def test_presets():
     assert preset("coarse").particle_radius > preset("default").particle_radius
     with pytest.raises(ValueError, match="unknown preset 'fine'"):
         preset("fine")
+
+
+def test_a_radius_that_packs_too_many_disks_or_none_is_refused():
+    import math
+
+    from synth.scene import MAX_DISKS, Scene
+
+    s = Scene()
+    # The radius at which the section holds exactly MAX_DISKS disks.
+    edge = math.sqrt(s.width * s.height / (2 * math.sqrt(3) * MAX_DISKS))
+    Scene(particle_radius=1.001 * edge)
+    with pytest.raises(ValueError, match="would pack about"):
+        Scene(particle_radius=0.999 * edge)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="particle_radius"):
+            Scene(particle_radius=bad)
