@@ -13,6 +13,7 @@ from gprwarn.core import H1DropRule, Level, NoiseBand, Observation, Reference, W
 from gprwarn.site.forecast import (
     DEFAULT_STEPS,
     LSSVM_HISTORY,
+    METHODS,
     PENDING,
     SHIPPED,
     forecast_history,
@@ -143,6 +144,8 @@ def test_a_critical_site_is_critical_in_0(epochs):
     drops = [0.001 + 0.01 * t for t in range(epochs)]
     f = forecast_history(_reference(), _history(drops), [H1DropRule()], level_now=Level.CRITICAL)
     assert (f["critical_in"], f["method"]) == (0, "observed")
+    # What each method would have said is shown beside what was observed.
+    assert set(f["methods"]) == set(METHODS)
 
 
 def test_a_linear_drop_implies_the_level_the_drop_rule_gives_it():

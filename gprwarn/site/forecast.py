@@ -607,12 +607,13 @@ def forecast_history(
         if naive is not None
         else f"no CRITICAL within {steps} epochs with every feature carried on by its last change",
     )
-    out["methods"] = methods
-    if critical_now:
-        out.update(critical_in=0, low=0, high=0, method="observed", reason="CRITICAL now")
-        return out
     combined, why = _combine(methods, steps)
     methods["combination"] = {**combined, "method": "combination", "reason": why}
+    out["methods"] = methods
+    if critical_now:
+        # Every method's answer is still shown, beside what was observed.
+        out.update(critical_in=0, low=0, high=0, method="observed", reason="CRITICAL now")
+        return out
     best = methods[SHIPPED]
     if SHIPPED != "combination":
         why = f"the shipped method (the smallest error on the training campaign): {best['reason']}"
