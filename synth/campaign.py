@@ -57,7 +57,7 @@ from typing import TYPE_CHECKING, Any
 import click
 import numpy as np
 
-from synth.options import physics_option
+from synth.options import physics_option, preset_option
 from synth.scene import DEFAULT_K0
 from synth.stages import DEFAULT_PHYSICS, PHYSICS
 
@@ -525,13 +525,8 @@ def progress_line(name: str, error: str | None, seconds: float, done: int, total
 @click.option("--quiet-fraction", type=click.FloatRange(0, 1), default=0.25, show_default=True)
 @click.option("--quiet-epochs", type=click.IntRange(min=1), default=None, help="Default blasts+1.")
 @click.option("--split", type=click.Choice(SPLITS), default="train", show_default=True)
-@click.option(
-    "--preset",
-    "preset_name",
-    type=click.Choice(sorted(PRESET_RANGES)),
-    default="coarse",
-    show_default=True,
-    help="Scene preset; it sets the ranges of the particle radius (and K0 for default).",
+@preset_option(
+    "coarse", help="Scene preset; it sets the ranges of the particle radius (and K0 for default)."
 )
 @physics_option
 @click.option(

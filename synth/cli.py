@@ -12,8 +12,8 @@ from gprwarn import __version__
 from synth.blast import STUDY_PEAK_PRESSURE, Pulse
 from synth.campaign import campaign
 from synth.integrator import SimulationError
-from synth.options import physics_option
-from synth.scene import LATTICES, PRESETS, Scene, preset
+from synth.options import physics_option, preset_option
+from synth.scene import LATTICES, Scene, preset
 from synth.stages import DEFAULT_PHYSICS, PHYSICS, Epoch, RunConfig, with_physics
 
 
@@ -66,13 +66,7 @@ def _on_terminal() -> bool:
 
 
 @main.command()
-@click.option(
-    "--preset",
-    "preset_name",
-    type=click.Choice(sorted(PRESETS)),
-    default="default",
-    show_default=True,
-)
+@preset_option("default")
 @click.option("--blasts", type=click.IntRange(min=0), default=20, show_default=True)
 @click.option(
     "--epochs",

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import click
 
 from synth.stages import DEFAULT_PHYSICS, PHYSICS
@@ -16,3 +19,17 @@ physics_option = click.option(
     "on their tolerance, the turned lattice, calibrated on the study's Table 5; rigid: "
     "the first model, kept for comparison (docs/SIMULATOR.md).",
 )
+
+
+def preset_option(default: str, help: str | None = None) -> Callable[[Any], Any]:
+    """``--preset``: the scene preset (:data:`synth.scene.PRESETS`), as ``preset_name``."""
+    from synth.scene import PRESETS
+
+    return click.option(
+        "--preset",
+        "preset_name",
+        type=click.Choice(sorted(PRESETS)),
+        default=default,
+        show_default=True,
+        help=help,
+    )
