@@ -319,6 +319,8 @@ def run_campaign(
     ------
     CampaignMismatch
         ``out_dir`` holds a campaign planned otherwise; nothing is written.
+    CampaignUnwritable
+        ``out_dir`` or its manifest cannot be written; nothing is simulated.
     gprwarn.exceptions.DistributedMissing
         A scheduler was asked for without dask.distributed installed.
     gprwarn.exceptions.SchedulerLost
@@ -330,13 +332,16 @@ def run_campaign(
         require_distributed()  # before anything is written
     out = Path(out_dir)
     check_plan(specs, out)
-    out.mkdir(parents=True, exist_ok=True)
     ranges = PRESET_RANGES[specs[0].preset] if specs else RANGES
     manifest = {"format": "synth.campaign", "ranges": ranges, "bins": BINS}
     manifest["sequences"] = [dataclasses.asdict(s) for s in specs]
     tmp = out / ".campaign.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, out / "campaign.json")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(manifest, indent=1))
+        os.replace(tmp, out / "campaign.json")
+    except OSError as exc:
+        raise CampaignUnwritable(f"{out}: cannot write the campaign there ({exc})") from None
     todo = [s for s in specs if not (out / f"{s.name}.nc").exists()]
     failed: dict[str, str] = {}
     total = len(todo)
@@ -389,6 +394,10 @@ def run_campaign(
 
 class CampaignMismatch(ValueError):
     """A campaign directory already holds sequences planned with other parameters."""
+
+
+class CampaignUnwritable(OSError):
+    """The campaign's directory or manifest cannot be written; nothing was simulated."""
 
 
 def check_plan(specs: list[SequenceSpec], out: Path) -> None:
@@ -478,13 +487,8 @@ def run_campaign_or_exit(
 
     try:
         return run_campaign(specs, out_dir, jobs=jobs, scheduler=scheduler, on_done=on_done)
-    except (CampaignMismatch, DistributedMissing) as exc:
+    except (CampaignMismatch, CampaignUnwritable, DistributedMissing) as exc:
         sys.stderr.write(f"Error: {exc}\n")
-        raise SystemExit(2) from None
-    except OSError as exc:
-        # The sequences' own failures are caught one by one; what reaches here is the
-        # directory or its manifest, before any sequence was simulated.
-        sys.stderr.write(f"Error: {out_dir}: cannot write the campaign there ({exc})\n")
         raise SystemExit(2) from None
     except CampaignStopped as exc:
         sys.stderr.write(f"Error: {exc}; the sequences written are whole, a rerun resumes\n")

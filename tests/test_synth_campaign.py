@@ -286,3 +286,11 @@ def test_a_sigtermed_campaign_takes_its_workers_with_it(tmp_path):
 
     for path in out.glob("*.nc"):
         read_survey(path)
+
+
+def test_a_directory_that_cannot_be_made_is_refused_before_simulating(tmp_path, fake_simulator):
+    calls, _fail = fake_simulator
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(cp.CampaignUnwritable, match="cannot write the campaign there"):
+        cp.run_campaign(cp.plan(2, seed=0, blasts=1), tmp_path / "afile" / "camp")
+    assert calls == []
